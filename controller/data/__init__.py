@@ -1,0 +1,1 @@
+"""Packaged data files of the controller (arm model, default configuration)."""

@@ -1,0 +1,1 @@
+"""Emulated Elmo servo drives (CiA 402) and Elmo Maestro multi-axis controllers."""

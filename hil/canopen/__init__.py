@@ -1,0 +1,1 @@
+"""The CANopen emulation core every emulated device stands on (CiA 301 behaviour, buses, time)."""

@@ -1,0 +1,1 @@
+"""The physical world behind the devices: joints, independent kinematics, docking contact."""

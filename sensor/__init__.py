@@ -1,0 +1,1 @@
+"""Emulated six-axis force/torque sensor."""
