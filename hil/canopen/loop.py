@@ -1,0 +1,640 @@
+"""The emulation loop: one thread that owns the bench clock, the hubs and every node.
+
+All node code runs in the loop's thread, so nodes need no locks. Other threads talk to the
+loop through its inbox: hub reader threads queue the frames they read, and ``call`` /
+``call_soon`` queue functions. Three ways to drive time (DESIGN.md, "Time is SYNC"):
+
+* real time (``start_realtime``): bench time follows the wall clock; the thread sleeps on
+  its inbox until the next due timer, so it wakes for a frame or for a timer, never polls;
+* lockstep (``run_lockstep`` / ``start_lockstep``): bench time jumps from due time to due
+  time; after every SYNC on the designated hub the loop waits until the expected responses
+  have been seen (or a wall-clock time-out, counted and logged) before going on;
+* manual (``advance_to``, ``poll``, ``run_until``): the calling thread acts as the loop for
+  the duration of the call; for unit tests of nodes.
+
+Exceptions raised by node callbacks (timers, frame handlers, taps, ``call_soon``) never stop
+the loop: they are logged with their traceback and kept in ``loop.errors``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar
+
+import can
+
+from .clock import BenchClock, Timer
+from .hub import SYNC_COB_ID, Direction, FrameHub
+
+__all__ = [
+    "EmulationLoop",
+    "ExpectedResponses",
+    "LockstepResult",
+    "LoopError",
+    "ResponseTracker",
+    "set_realtime_priority",
+]
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+InboxItem = tuple[Callable[[Any], Any], Any]
+StopReason = Literal["cycles", "until", "stopped", "idle"]
+
+
+@dataclass(frozen=True)
+class LoopError:
+    """An exception caught in the loop thread, with where it happened."""
+
+    where: str
+    exc: BaseException
+    traceback: str
+
+    def __str__(self) -> str:
+        return f"{self.where}: {self.exc!r}"
+
+
+# -- lockstep expectations --------------------------------------------------------------------
+
+
+class ExpectedResponses:
+    """What has to be seen on the SYNC hub after every SYNC before the next step.
+
+    ``cob_ids``: each of these COB-IDs at least once. ``predicates``: each predicate true for
+    at least one frame. Frames from in-process nodes and from the bus both count.
+    """
+
+    __slots__ = ("cob_ids", "predicates")
+
+    def __init__(
+        self,
+        cob_ids: Iterable[int] = frozenset(),
+        predicates: Iterable[Callable[[can.Message], bool]] = (),
+    ) -> None:
+        self.cob_ids = frozenset(cob_ids)
+        self.predicates = tuple(predicates)
+
+    def tracker(self) -> ResponseTracker:
+        """A fresh per-cycle tracker for these expectations."""
+        return ResponseTracker(self)
+
+    def __repr__(self) -> str:
+        ids = ", ".join(f"0x{c:03X}" for c in sorted(self.cob_ids))
+        return f"ExpectedResponses({{{ids}}}, {len(self.predicates)} predicates)"
+
+
+class ResponseTracker:
+    """Per-cycle state of an :class:`ExpectedResponses`: what is still missing."""
+
+    __slots__ = ("_missing_ids", "_missing_preds", "expected")
+
+    def __init__(self, expected: ExpectedResponses) -> None:
+        self.expected = expected
+        self._missing_ids: set[int] = set(expected.cob_ids)
+        self._missing_preds: list[Callable[[can.Message], bool]] = list(expected.predicates)
+
+    def reset(self) -> None:
+        """Start a new cycle: everything is missing again."""
+        self._missing_ids = set(self.expected.cob_ids)
+        self._missing_preds = list(self.expected.predicates)
+
+    def observe(self, msg: can.Message) -> None:
+        """Account for one frame."""
+        if self._missing_ids:
+            self._missing_ids.discard(msg.arbitration_id)
+        if self._missing_preds:
+            self._missing_preds = [p for p in self._missing_preds if not p(msg)]
+
+    @property
+    def done(self) -> bool:
+        """True once every expectation has been met since the last reset."""
+        return not self._missing_ids and not self._missing_preds
+
+    def missing(self) -> list[str]:
+        """Human-readable list of what is still missing (for the time-out warning)."""
+        out = [f"0x{c:03X}" for c in sorted(self._missing_ids)]
+        out += [getattr(p, "__name__", repr(p)) for p in self._missing_preds]
+        return out
+
+
+@dataclass
+class LockstepResult:
+    """How a lockstep run went."""
+
+    cycles: int = 0  # SYNCs sent on the SYNC hub during the run
+    timeouts: int = 0  # cycles whose expected responses did not all arrive in time
+    bench_time_us: int = 0  # bench time at the end
+    wall_s: float = 0.0
+    stopped_by: StopReason = "stopped"
+    missing: list[list[str]] = field(default_factory=list)  # per timed-out cycle (first 100)
+
+    @property
+    def cycles_per_s(self) -> float:
+        """Lockstep speed (SYNC cycles per wall-clock second)."""
+        return self.cycles / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+# -- the loop ----------------------------------------------------------------------------------
+
+
+def set_realtime_priority(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO ``priority``; False (and a warning) if refused.
+
+    Threads started afterwards by this thread inherit the policy.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        log.warning("cannot use SCHED_FIFO %d (%s): running at normal priority", priority, exc)
+        return False
+    return True
+
+
+class EmulationLoop:
+    """Owner of the bench clock, the inbox, the hubs and the loop thread (module docstring).
+
+    ``errors`` holds every exception caught in the loop thread; ``lockstep_timeouts`` counts
+    lockstep cycles that fell back on the wall-clock time-out, over all runs.
+    """
+
+    def __init__(self, *, start_us: int = 0) -> None:
+        self.clock = BenchClock(start_us, on_error=self._timer_error)
+        self.inbox: queue.Queue[InboxItem] = queue.Queue()
+        self._inbox_items = self.inbox.queue  # deque: cheap emptiness check on the hot path
+        self.hubs: dict[str, FrameHub] = {}
+        self._owned_buses: list[can.BusABC] = []
+        self.errors: list[LoopError] = []
+        self.lockstep_timeouts = 0
+        self._state_lock = threading.RLock()
+        self._owner: int | None = None  # thread ident of whoever acts as the loop right now
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+        self._closed = False
+
+    # -- hubs ----------------------------------------------------------------------------
+
+    def add_hub(
+        self,
+        name: str,
+        bus: can.BusABC,
+        *,
+        own_bus: bool = False,
+        sync_cob_id: int = SYNC_COB_ID,
+        reader: bool = True,
+    ) -> FrameHub:
+        """Attach a python-can bus; ``own_bus=True`` makes :meth:`close` shut it down."""
+        if name in self.hubs:
+            raise ValueError(f"hub {name!r} already exists")
+        hub = FrameHub(name, bus, self, sync_cob_id=sync_cob_id, reader=reader)
+        self.hubs[name] = hub
+        if own_bus:
+            self._owned_buses.append(bus)
+        return hub
+
+    # -- errors --------------------------------------------------------------------------
+
+    def report_error(self, where: str, exc: BaseException) -> None:
+        """Record an exception from node code; the loop carries on."""
+        tb = "".join(traceback.format_exception(exc))
+        log.error("exception in %s (the loop carries on)\n%s", where, tb)
+        self.errors.append(LoopError(where, exc, tb))
+
+    def _timer_error(self, exc: BaseException, timer: Timer) -> None:
+        self.report_error(f"timer {timer!r}", exc)
+
+    # -- talking to the loop from other threads -------------------------------------------
+
+    def call(self, fn: Callable[[], T], timeout: float | None = 5.0) -> T:
+        """Run ``fn()`` in the loop thread and return its result (or raise its exception).
+
+        From the loop thread itself, or while no loop runs, ``fn`` runs at once in the
+        caller's thread (the loop is idle, so nothing else touches the nodes meanwhile).
+        """
+        me = threading.get_ident()
+        if self._owner == me:
+            return fn()
+        with self._state_lock:
+            if self._owner is None:
+                self._owner = me
+                try:
+                    return fn()
+                finally:
+                    self._owner = None
+            fut: Future[T] = Future()
+            self.inbox.put((self._run_call, (fn, fut)))
+        return fut.result(timeout)
+
+    def call_soon(self, fn: Callable[[], Any]) -> None:
+        """Queue ``fn()`` for the loop thread; its exceptions land in ``errors``."""
+        self.inbox.put((self._run_soon, fn))
+
+    @staticmethod
+    def _run_call(arg: tuple[Callable[[], Any], Future[Any]]) -> None:
+        fn, fut = arg
+        if not fut.set_running_or_notify_cancel():
+            return
+        try:
+            fut.set_result(fn())
+        except BaseException as exc:
+            fut.set_exception(exc)
+
+    def _run_soon(self, fn: Callable[[], Any]) -> None:
+        fn()
+
+    @staticmethod
+    def _wake(_: object) -> None:
+        """Inbox item that only wakes the loop (stop)."""
+
+    def _run_item(self, item: InboxItem) -> None:
+        fn, arg = item
+        try:
+            fn(arg)
+        except Exception as exc:
+            self.report_error(f"inbox item {fn!r}", exc)
+
+    def _drain(self) -> None:
+        """Run every item queued right now (loop thread)."""
+        get = self.inbox.get_nowait
+        items = self._inbox_items
+        while items:
+            try:
+                item = get()
+            except queue.Empty:
+                return
+            self._run_item(item)
+
+    # -- ownership ------------------------------------------------------------------------
+
+    def _enter(self) -> None:
+        with self._state_lock:
+            if self._closed:
+                raise RuntimeError("the emulation loop is closed")
+            if self._owner is not None and self._owner != threading.get_ident():
+                raise RuntimeError("the emulation loop is already running in another thread")
+            if self._owner is not None:
+                raise RuntimeError("the emulation loop is already running in this thread")
+            self._owner = threading.get_ident()
+            self._stopping = False
+
+    def _leave(self) -> None:
+        # Under the lock no new call() can be queued: run what is queued (calls waiting for
+        # an answer among it), then give the loop up.
+        with self._state_lock:
+            self._drain()
+            self._owner = None
+
+    @property
+    def running(self) -> bool:
+        """True while some thread acts as the loop (realtime, lockstep or manual)."""
+        return self._owner is not None
+
+    # -- manual mode ----------------------------------------------------------------------
+
+    def advance_to(self, t_us: int) -> int:
+        """Manual mode: dispatch queued items, then run the clock to ``t_us``."""
+        self._enter()
+        try:
+            self._drain()
+            return self.clock.advance_to(t_us)
+        finally:
+            self._leave()
+
+    def advance_by(self, delta_us: int) -> int:
+        """Manual mode: ``advance_to(now + delta_us)``."""
+        return self.advance_to(self.clock.now_us + int(delta_us))
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Manual mode: dispatch queued items, waiting up to ``timeout_s`` for the first."""
+        self._enter()
+        try:
+            n = 0
+            if not self._inbox_items and timeout_s > 0:
+                try:
+                    self._run_item(self.inbox.get(timeout=timeout_s))
+                    n += 1
+                except queue.Empty:
+                    return 0
+            while self._inbox_items:
+                try:
+                    self._run_item(self.inbox.get_nowait())
+                except queue.Empty:
+                    break
+                n += 1
+            return n
+        finally:
+            self._leave()
+
+    def run_until(self, pred: Callable[[], bool], timeout_s: float = 1.0) -> bool:
+        """Manual mode: dispatch inbox items (bench time stands still) until ``pred()``."""
+        self._enter()
+        try:
+            deadline = time.perf_counter() + timeout_s
+            while True:
+                self._drain()
+                if pred():
+                    return True
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    return False
+                self._wait_for_item(remaining)
+        finally:
+            self._leave()
+
+    # -- real time ------------------------------------------------------------------------
+
+    def start_realtime(
+        self,
+        tick_us: int = 1,
+        *,
+        spin_us: int = 0,
+        idle_wait_s: float = 0.5,
+        rt_priority: int | None = None,
+    ) -> None:
+        """Start the loop thread in real-time mode (bench time follows the wall clock).
+
+        Bench time is ``now + Δwall`` (quantised to ``tick_us``) from the moment of the
+        start. The thread blocks on its inbox until the next due timer (woken early by
+        frames and calls). ``spin_us`` > 0 makes it yield-spin (``time.sleep(0)``) for the
+        last ``spin_us`` before a due time; measured (bench/timebase.py) it does not help on
+        Linux and hurts on a loaded machine, hence off. ``rt_priority`` (Linux, needs
+        CAP_SYS_NICE) puts the loop thread under SCHED_FIFO at that priority: on a machine
+        whose CPUs are busy with other work it is what keeps p99 period error well under
+        1 ms; without the permission a warning is logged and the loop runs normally.
+        """
+        if tick_us <= 0:
+            raise ValueError("tick_us must be > 0")
+        self._start_thread(self._realtime, (int(tick_us), int(spin_us), idle_wait_s, rt_priority))
+
+    def _realtime(
+        self, tick_us: int, spin_us: int, idle_wait_s: float, rt_priority: int | None
+    ) -> None:
+        if rt_priority is not None:
+            set_realtime_priority(rt_priority)
+        clock = self.clock
+        inbox_get = self.inbox.get
+        items = self._inbox_items
+        run_item = self._run_item
+        perf_ns = time.perf_counter_ns
+        base_us = clock.now_us
+        t0_ns = perf_ns()
+        spin_s = spin_us / 1e6
+
+        def bench_now() -> int:
+            elapsed = (perf_ns() - t0_ns) // 1000
+            return base_us + elapsed - elapsed % tick_us
+
+        while not self._stopping:
+            now = bench_now()
+            if now > clock._now:
+                clock.advance_to(now)
+            if items:
+                self._drain()
+                continue
+            due = clock.next_due()
+            wait_s = idle_wait_s if due is None else (due - bench_now()) / 1e6
+            if wait_s <= 0:
+                continue
+            if wait_s > spin_s:
+                try:
+                    item = inbox_get(timeout=wait_s - spin_s)
+                except queue.Empty:
+                    continue
+                now = bench_now()
+                if now > clock._now:
+                    clock.advance_to(now)  # timers due before the frame arrived run first
+                run_item(item)
+            else:
+                while not items and bench_now() < due and not self._stopping:
+                    time.sleep(0)
+
+    # -- lockstep -------------------------------------------------------------------------
+
+    def run_lockstep(
+        self,
+        sync_hub: FrameHub,
+        expected: ExpectedResponses,
+        *,
+        cycles: int | None = None,
+        until: Callable[[], bool] | None = None,
+        timeout_s: float = 1.0,
+    ) -> LockstepResult:
+        """Run lockstep in the calling thread until ``cycles`` SYNCs, ``until()`` or stop().
+
+        Each step advances the clock to the next due time. After a step in which at least
+        one SYNC went out on ``sync_hub``, wait (dispatching the inbox) until every expected
+        response has been seen since that SYNC, or ``timeout_s`` of wall time (counted in
+        ``lockstep_timeouts`` and logged with what was missing). With no timer armed, wait
+        up to ``timeout_s`` for the outside world, then return (``stopped_by="idle"``).
+        """
+        if cycles is not None and cycles < 0:
+            raise ValueError("cycles must be ≥ 0")
+        self._enter()
+        try:
+            return self._lockstep(sync_hub, expected, cycles, until, timeout_s)
+        finally:
+            self._leave()
+
+    def start_lockstep(
+        self,
+        sync_hub: FrameHub,
+        expected: ExpectedResponses,
+        *,
+        cycles: int | None = None,
+        until: Callable[[], bool] | None = None,
+        timeout_s: float = 1.0,
+    ) -> Future[LockstepResult]:
+        """:meth:`run_lockstep` in the loop thread; the future resolves when it ends."""
+        fut: Future[LockstepResult] = Future()
+        fut.set_running_or_notify_cancel()
+
+        def body() -> None:
+            try:
+                fut.set_result(self._lockstep(sync_hub, expected, cycles, until, timeout_s))
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+        self._start_thread(body, ())
+        return fut
+
+    def _lockstep(
+        self,
+        sync_hub: FrameHub,
+        expected: ExpectedResponses,
+        cycles: int | None,
+        until: Callable[[], bool] | None,
+        timeout_s: float,
+    ) -> LockstepResult:
+        clock = self.clock
+        items = self._inbox_items
+        tracker = expected.tracker()
+        waits = bool(expected.cob_ids or expected.predicates)
+        sync_id = sync_hub.sync_cob_id
+        perf = time.perf_counter
+        result = LockstepResult()
+
+        def tap(msg: can.Message, _direction: Direction) -> None:
+            if msg.arbitration_id == sync_id and not msg.is_extended_id:
+                tracker.reset()
+            else:
+                tracker.observe(msg)
+
+        if waits:
+            sync_hub.add_tap(tap)
+        start_count = sync_hub.sync_count
+        t0 = perf()
+        try:
+            while True:
+                if self._stopping:
+                    result.stopped_by = "stopped"
+                    break
+                if cycles is not None and sync_hub.sync_count - start_count >= cycles:
+                    result.stopped_by = "cycles"
+                    break
+                if items:
+                    self._drain()
+                due = clock.next_due()
+                if due is None:
+                    if not self._wait_for_item(timeout_s):
+                        result.stopped_by = "idle"
+                        break
+                    continue
+                before = sync_hub.sync_count
+                clock.advance_to(due)
+                if waits and sync_hub.sync_count != before and not tracker.done:
+                    self._await_responses(tracker, timeout_s, sync_hub, result)
+                if until is not None and until():
+                    result.stopped_by = "until"
+                    break
+        finally:
+            if waits:
+                sync_hub.remove_tap(tap)
+            result.wall_s = perf() - t0
+            result.cycles = sync_hub.sync_count - start_count
+            result.bench_time_us = clock.now_us
+        return result
+
+    def _wait_for_item(self, timeout_s: float) -> bool:
+        try:
+            item = self.inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return False
+        self._run_item(item)
+        return True
+
+    def _await_responses(
+        self,
+        tracker: ResponseTracker,
+        timeout_s: float,
+        sync_hub: FrameHub,
+        result: LockstepResult,
+    ) -> None:
+        get = self.inbox.get
+        deadline = time.perf_counter() + timeout_s
+        while not tracker.done:
+            if self._stopping:
+                return
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                missing = tracker.missing()
+                result.timeouts += 1
+                self.lockstep_timeouts += 1
+                if len(result.missing) < 100:
+                    result.missing.append(missing)
+                log.warning(
+                    "lockstep: SYNC #%d on hub %s at %d µs: no %s within %.3f s (time-out #%d)",
+                    sync_hub.sync_count,
+                    sync_hub.name,
+                    self.clock.now_us,
+                    ", ".join(missing),
+                    timeout_s,
+                    self.lockstep_timeouts,
+                )
+                return
+            try:
+                item = get(timeout=remaining)
+            except queue.Empty:
+                continue
+            self._run_item(item)
+
+    # -- thread management ----------------------------------------------------------------
+
+    def _start_thread(self, target: Callable[..., None], args: tuple[Any, ...]) -> None:
+        with self._state_lock:
+            if self._thread is not None and self._thread.is_alive():
+                raise RuntimeError("the emulation loop thread is already running")
+            self._thread = None
+            started = threading.Event()
+            failure: list[BaseException] = []
+
+            def main() -> None:
+                try:
+                    self._enter()
+                except BaseException as exc:
+                    failure.append(exc)
+                    started.set()
+                    return
+                started.set()
+                try:
+                    target(*args)
+                except BaseException as exc:  # a bug in the loop itself: keep it visible
+                    self.report_error("emulation loop thread", exc)
+                finally:
+                    self._leave()
+
+            thread = threading.Thread(target=main, name="emulation-loop", daemon=True)
+            self._thread = thread
+        thread.start()
+        started.wait()
+        if failure:
+            thread.join()
+            self._thread = None
+            raise failure[0]
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the running loop (real time or lockstep, threaded or not); idempotent.
+
+        Joins the loop thread unless called from it (e.g. from a node callback).
+        """
+        if self._owner is not None:
+            self._stopping = True
+            self.inbox.put((self._wake, None))
+        thread = self._thread
+        if thread is None or thread is threading.current_thread():
+            return
+        thread.join(timeout_s)
+        if thread.is_alive():
+            raise RuntimeError(f"emulation loop thread did not stop within {timeout_s} s")
+        self._thread = None
+
+    def close(self) -> None:
+        """Stop the loop, stop every hub's reader thread, shut down the buses it owns."""
+        if self._closed:
+            return
+        self.stop()
+        self._closed = True
+        for hub in self.hubs.values():
+            hub.close()
+        for bus in self._owned_buses:
+            try:
+                bus.shutdown()
+            except Exception as exc:
+                log.warning("shutting down %r failed: %s", bus, exc)
+        self._owned_buses.clear()
+
+    def __enter__(self) -> EmulationLoop:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "running" if self.running else "idle"
+        return f"<EmulationLoop {state} t={self.clock.now_us} µs hubs={list(self.hubs)}>"
