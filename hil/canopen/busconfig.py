@@ -11,11 +11,13 @@ then the config files. There is deliberately no second config language here.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import logging
 import os
+import socket
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -266,13 +268,18 @@ def close_bus(bus: can.BusABC) -> None:
     """Shut a bus down without raising: teardown must not fail because the peer left.
 
     python-can-remote's client raises OSError from shutdown() when the bridge has already
-    closed the connection, and then retries (and complains) from `__del__`.
+    closed the connection, leaves its socket open, and retries (and complains) from
+    `__del__`. Here it is marked shut down and its socket closed.
     """
     try:
         bus.shutdown()
     except Exception:
         log.debug("shutdown of %r failed; marking it shut down", bus, exc_info=True)
         can.BusABC.shutdown(bus)
+        sock = getattr(bus, "socket", None)
+        if hasattr(bus, "remote_protocol") and isinstance(sock, socket.socket):
+            with contextlib.suppress(OSError):
+                sock.close()
 
 
 def _check_socketcan_channel(channel: str) -> None:
@@ -330,8 +337,3 @@ def unique_virtual_channel(prefix: str = "hil") -> str:
     the same name would silently hear each other's frames.
     """
     return f"{prefix}-{os.getpid()}-{_process_tag}-{next(_channel_counter)}"
-
-
-def known_interfaces() -> Sequence[str]:
-    """python-can's interface names, for help texts and error messages."""
-    return sorted(can.VALID_INTERFACES)

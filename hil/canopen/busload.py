@@ -192,7 +192,8 @@ def _bits_of(header: int, header_bits: int, payload: bytes) -> int:
 
 def nominal_frame_bits(data_bytes: int, *, extended: bool = False) -> int:
     """Bits of a frame with `data_bytes` data bytes before any stuffing (8 bytes, 2.0A: 111)."""
-    return (HEADER_BITS_EXT if extended else HEADER_BITS_STD) + 8 * data_bytes + CRC_BITS + TAIL_BITS
+    header = HEADER_BITS_EXT if extended else HEADER_BITS_STD
+    return header + 8 * data_bytes + CRC_BITS + TAIL_BITS
 
 
 def max_frame_bits(data_bytes: int, *, extended: bool = False) -> int:

@@ -637,8 +637,5 @@ def format_frame(msg: can.Message, decoded: DecodedFrame | None = None) -> str:
     if decoded is None:
         decoded = decode_frame(msg)
     ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
-    if msg.is_remote_frame:
-        data = "remote"
-    else:
-        data = _hex(bytes(msg.data))
+    data = "remote" if msg.is_remote_frame else _hex(bytes(msg.data))
     return f"{msg.timestamp:12.6f}  {ident:>8}  [{msg.dlc}]  {data:<23}  {decoded.summary}"

@@ -21,7 +21,9 @@ Device classes subclass it and override the hooks (all no-ops here):
 * ``on_nmt_state(old, new)`` — after a state change; on entering OPERATIONAL it runs
   before the TPDOs start, so their first frames carry the device's values.
 * ``on_rpdo(number)`` — after an RPDO's fields were written.
-* ``on_heartbeat_lost(node_id)`` — a watched peer's heartbeat is missing (after EMCY 0x8130).
+* ``on_heartbeat_lost(node_id)`` — a watched peer's heartbeat is missing (after EMCY 0x8130,
+  before the NMT reaction that 0x1029:1 asks for: 0 = OPERATIONAL → PRE-OPERATIONAL,
+  1 = none, 2 = STOPPED).
 * ``on_reset(kind)`` — power-on, reset node, reset communication: the object dictionary
   has just been restored (defaults or saved set), the node is INITIALISING, nothing has
   been sent yet.
@@ -113,6 +115,7 @@ STORE_INDEX = 0x1010
 RESTORE_INDEX = 0x1011
 DEVICE_TYPE_INDEX = 0x1000
 IDENTITY_INDEX = 0x1018
+ERROR_BEHAVIOUR_INDEX = 0x1029
 
 EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
 EMCY_RPDO_LENGTH = 0x8210  # PDO not processed due to length error
@@ -247,9 +250,10 @@ class EmulatedNode:
         self._stop_runtime()
         self._powered = False
         self._bus_off = False
-        if self._bus_off_timer is not None:
-            self._bus_off_timer.cancel()
-            self._bus_off_timer = None
+        for timer in (self._bus_off_timer, self._power_timer):
+            if timer is not None:
+                timer.cancel()
+        self._bus_off_timer = self._power_timer = None
         for sub in self._fixed_subs:
             self.hub.unsubscribe(sub)
         self._fixed_subs = []
@@ -719,6 +723,17 @@ class EmulatedNode:
             EMCY_HEARTBEAT, ErrorRegister.COMMUNICATION, self.heartbeat_emcy_data(peer)
         )
         self.on_heartbeat_lost(peer)
+        self._communication_error()
+
+    def _communication_error(self) -> None:
+        """CiA 301 error behaviour 0x1029:1 — 0: OPERATIONAL → PRE-OP, 1: none, 2: STOPPED."""
+        if not self.od.has(ERROR_BEHAVIOUR_INDEX, 1):
+            return
+        behaviour = self.od.get(ERROR_BEHAVIOUR_INDEX, 1)
+        if behaviour == 0 and self.state is NmtState.OPERATIONAL:
+            self.set_state(NmtState.PRE_OPERATIONAL)
+        elif behaviour == 2:
+            self.set_state(NmtState.STOPPED)
 
     def _peer_restored(self, peer: int) -> None:
         if not self.hb_consumer.lost_peers():

@@ -245,6 +245,10 @@ def test_remote_without_bridge_names_the_url() -> None:
     assert url in str(info.value) and "hil bridge" in str(info.value)
 
 
+# python-can-remote leaves its HTTP connection to the garbage collector when the
+# handshake fails; the ResourceWarning is the library's, not ours.
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_remote_on_a_non_bridge_server() -> None:
     # Something listens, but answers no websocket: not "nobody answers".
     with socket.socket() as srv:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import can
 import pytest
 from hypothesis import given
@@ -28,10 +30,10 @@ def ref_unstuffed(msg: can.Message) -> list[int]:
     out = [0]  # SOF
     rtr = int(msg.is_remote_frame)
     if msg.is_extended_id:
-        out += _bits(msg.arbitration_id >> 18, 11) + [1, 1]  # base ID, SRR, IDE
-        out += _bits(msg.arbitration_id & 0x3FFFF, 18) + [rtr, 0, 0]  # ext ID, RTR, r1, r0
+        out += [*_bits(msg.arbitration_id >> 18, 11), 1, 1]  # base ID, SRR, IDE
+        out += [*_bits(msg.arbitration_id & 0x3FFFF, 18), rtr, 0, 0]  # ext ID, RTR, r1, r0
     else:
-        out += _bits(msg.arbitration_id, 11) + [rtr, 0, 0]  # ID, RTR, IDE, r0
+        out += [*_bits(msg.arbitration_id, 11), rtr, 0, 0]  # ID, RTR, IDE, r0
     out += _bits(msg.dlc, 4)
     if not msg.is_remote_frame:
         for byte in msg.data:
@@ -124,7 +126,7 @@ def test_reference_stuffing_is_valid(msg: can.Message) -> None:
     raw = ref_unstuffed(msg)
     stuffed = ref_stuff(raw)
     longest = run = 1
-    for a, b in zip(stuffed, stuffed[1:], strict=False):
+    for a, b in itertools.pairwise(stuffed):
         run = run + 1 if a == b else 1
         longest = max(longest, run)
     assert longest <= 5

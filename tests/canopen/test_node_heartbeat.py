@@ -10,6 +10,7 @@ import pytest
 from canopen.sdo.exceptions import SdoAbortedError
 from node_rig import NODE_ID, ManualRig, MasterRig, wait_emcy, wait_for
 
+from hil.canopen.nmt import NmtState
 from hil.canopen.node import EmulatedNode
 
 HB = 0x700 + NODE_ID
@@ -138,5 +139,25 @@ def test_consumer_deadline_is_exact_in_bench_time() -> None:
         out = rig.advance(1)
         assert [(m.arbitration_id, m.data[:3].hex()) for m in out] == [(EMCY, "308111")]
         assert rig.advance(500_000) == []  # lost once, not again and again
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize(
+    ("behaviour", "after"),
+    [(0, NmtState.PRE_OPERATIONAL), (1, NmtState.OPERATIONAL), (2, NmtState.STOPPED)],
+)
+def test_error_behaviour_1029_on_heartbeat_loss(behaviour: int, after: NmtState) -> None:
+    rig = ManualRig(tag="hb1029")
+    try:
+        node = rig.node
+        node.power_on()
+        node.write(0x1029, 1, bytes((behaviour,)))
+        node.write(0x1016, 1, ((PEER << 16) | 20).to_bytes(4, "little"))
+        rig.nmt(0x01)
+        rig.inject(0x700 + PEER, b"\x05")
+        out = rig.advance(20_000)
+        assert [m.arbitration_id for m in out] == [EMCY]
+        assert node.state is after
     finally:
         rig.close()

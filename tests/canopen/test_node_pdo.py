@@ -10,6 +10,7 @@ import pytest
 from canopen.sdo.exceptions import SdoAbortedError
 from node_rig import NODE_ID, ManualRig, MasterRig, wait_emcy, wait_for
 
+from hil.canopen.decode import decode_frame
 from hil.canopen.loop import ExpectedResponses
 from hil.canopen.node import EmulatedNode
 from hil.canopen.sdo_abort import SdoAbort
@@ -371,5 +372,19 @@ def test_lockstep_with_the_node_as_sync_producer() -> None:
         assert (result.cycles, result.timeouts) == (200, 0)
         assert result.bench_time_us == 200 * 4_000
         assert node.tpdos[1].sent == node.tpdos[2].sent - 1 == 200  # TPDO2 also sent at start
+    finally:
+        rig.close()
+
+
+def test_pdo_layout_feeds_the_decoder() -> None:
+    rig = manual_operational("decode")
+    try:
+        (frame,) = rig.inject(0x80)
+        decoded = decode_frame(frame, rig.node.pdo_layout)
+        assert decoded.kind == "TPDO1"
+        assert decoded.fields["values"] == {
+            "Test read-only UNSIGNED32": 0xCAFEF00D,
+            "Test UNSIGNED16": 0x1234,
+        }
     finally:
         rig.close()

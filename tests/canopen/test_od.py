@@ -472,7 +472,8 @@ def test_accepted_write_round_trips(address: tuple[int, int], data: bytes) -> No
     before = s.get_raw(*address)
     try:
         s.set_raw(*address, data)
-        assert s.sdo_read(*address) == data or s.is_dummy(*address)
+        # get_raw, not sdo_read: write-only objects accept a write but refuse an upload.
+        assert s.get_raw(*address) == data or s.is_dummy(*address)
         decoded = s.get(*address)
         assert decoded == value or (isinstance(value, float) and math.isnan(value))
     finally:
