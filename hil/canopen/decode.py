@@ -599,7 +599,9 @@ class FrameDecoder:
             return decode_frame(msg, self.layouts)
         kind, node, _ = _ROUTES[msg.arbitration_id & 0x7FF]
         if kind not in ("SDO_RX", "SDO_TX") or node is None:
-            return decode_frame(msg, self.layouts)
+            decoded = decode_frame(msg, self.layouts)
+            self._end_blocks_on_reset(decoded)
+            return decoded
         data = bytes(msg.data)
         block = self._blocks.get(node)
         is_segment = (
@@ -617,6 +619,8 @@ class FrameDecoder:
                 block[1] = fields["seqno"]
             return
         command = fields.get("command")
+        if kind == "SDO_RX" and command and "initiate" in command and command.endswith("request"):
+            self._blocks.pop(node, None)  # a new transfer ends whatever was going on
         if command == "block download initiate response":
             self._blocks[node] = ["SDO_RX", 0, False]
         elif command == "block upload start":
@@ -630,6 +634,19 @@ class FrameDecoder:
                 block[1] = 0
         elif command == "abort" or (command or "").endswith(("end request", "end response")):
             self._blocks.pop(node, None)
+
+
+    def _end_blocks_on_reset(self, decoded: DecodedFrame) -> None:
+        """A boot-up, an NMT stop or reset ends the SDO transfers of the nodes it reaches."""
+        if decoded.kind == "HEARTBEAT" and decoded.node_id is not None:
+            if decoded.fields.get("state") == "boot-up":
+                self._blocks.pop(decoded.node_id, None)
+        elif decoded.kind == "NMT" and decoded.fields.get("cs") in (0x02, 0x81, 0x82):
+            target = decoded.fields.get("target")
+            if target == "all":
+                self._blocks.clear()
+            else:
+                self._blocks.pop(int(target), None)
 
 
 def format_frame(msg: can.Message, decoded: DecodedFrame | None = None) -> str:

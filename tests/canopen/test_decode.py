@@ -273,6 +273,31 @@ def test_stream_decoder_follows_block_download() -> None:
     assert decode_frame(_block_download_frames()[3]).fields["command"] == "abort"
 
 
+@pytest.mark.parametrize(
+    "interruption",
+    [
+        std(0x705, "00"),  # the node boots again
+        std(0x000, "81 05"),  # NMT reset node
+        std(0x000, "02 00"),  # NMT stop, broadcast
+        std(0x605, "40 00 10 00 00 00 00 00"),  # the client starts a new transfer
+    ],
+    ids=["boot-up", "reset-node", "stop-all", "new-initiate"],
+)
+def test_stream_decoder_forgets_an_interrupted_block_upload(interruption: can.Message) -> None:
+    dec = FrameDecoder()
+    for frame in (
+        std(0x605, "A4 00 20 00 02 00 00 00"),  # block upload initiate
+        std(0x585, "C6 00 20 00 15 00 00 00"),
+        std(0x605, "A3 00 00 00 00 00 00 00"),  # start: server frames are segments now
+        interruption,
+    ):
+        dec.decode(frame)
+    if interruption.arbitration_id != 0x605:
+        dec.decode(std(0x605, "40 00 10 00 00 00 00 00"))
+    answer = dec.decode(std(0x585, "43 00 10 00 92 01 02 00"))
+    assert answer.fields["command"] == "initiate upload response"
+
+
 def test_stream_decoder_follows_block_upload_with_retransmission() -> None:
     dec = FrameDecoder()
     frames = [
