@@ -102,9 +102,7 @@ def _mapping(value: Any, where: str) -> Mapping[str, Any]:
     return value
 
 
-def _length_ref(
-    value: Any, lengths: Mapping[str, float], where: str
-) -> tuple[float, str | None]:
+def _length_ref(value: Any, lengths: Mapping[str, float], where: str) -> tuple[float, str | None]:
     """A DH length: a key of `lengths` or a number."""
     if isinstance(value, str):
         if value not in lengths:
@@ -136,7 +134,9 @@ def parse_arm_model(document: Any, source: str) -> ArmModel:
 
     raw_base = top.get("base_offset", [0.0, 0.0, 0.0])
     if not isinstance(raw_base, list) or len(raw_base) != 3:
-        raise ArmModelError(f"{source}: base_offset: expected a list of 3 numbers, got {raw_base!r}")
+        raise ArmModelError(
+            f"{source}: base_offset: expected a list of 3 numbers, got {raw_base!r}"
+        )
     base = np.array(
         [_finite_number(v, f"{source}: base_offset[{i}]") for i, v in enumerate(raw_base)]
     )
@@ -144,7 +144,9 @@ def parse_arm_model(document: Any, source: str) -> ArmModel:
     joints = _require(top, "joints", source)
     if not isinstance(joints, list) or len(joints) != JOINT_COUNT:
         count = len(joints) if isinstance(joints, list) else type(joints).__name__
-        raise ArmModelError(f"{source}: joints: expected a list of {JOINT_COUNT} joints, got {count}")
+        raise ArmModelError(
+            f"{source}: joints: expected a list of {JOINT_COUNT} joints, got {count}"
+        )
 
     names, offsets, ds, as_, alphas, lows, highs, rates = [], [], [], [], [], [], [], []
     d_syms: list[str | None] = []
@@ -156,8 +158,12 @@ def parse_arm_model(document: Any, source: str) -> ArmModel:
         if not isinstance(joint_name, str):
             raise ArmModelError(f"{where}.name: expected a string, got {joint_name!r}")
         names.append(joint_name)
-        offsets.append(math.radians(_finite_number(_require(joint, "offset", where), f"{where}.offset")))
-        alphas.append(math.radians(_finite_number(_require(joint, "alpha", where), f"{where}.alpha")))
+        offsets.append(
+            math.radians(_finite_number(_require(joint, "offset", where), f"{where}.offset"))
+        )
+        alphas.append(
+            math.radians(_finite_number(_require(joint, "alpha", where), f"{where}.alpha"))
+        )
         d_value, d_sym = _length_ref(_require(joint, "d", where), lengths, f"{where}.d")
         a_value, a_sym = _length_ref(_require(joint, "a", where), lengths, f"{where}.a")
         ds.append(d_value)

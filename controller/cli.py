@@ -7,11 +7,12 @@ Exit codes: 0 success, 1 the command ran but found no answer (e.g. no valid IK b
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
 from controller import cli_kinematics
-from controller.cli_common import EXIT_BAD_INPUT, UsageError
+from controller.cli_common import EXIT_BAD_INPUT, EXIT_OK, UsageError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +36,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"sra-controller: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        # The reader (e.g. `| head`) went away: not an error of ours; keep Python quiet too.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":

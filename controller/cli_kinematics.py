@@ -13,7 +13,6 @@ import numpy as np
 
 from controller.arm_model import ArmModel, ArmModelError, load_arm_model
 from controller.cli_common import (
-    EXIT_BAD_INPUT,
     EXIT_NO_ANSWER,
     EXIT_OK,
     UsageError,
@@ -35,16 +34,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "ik", help="inverse kinematics (locked θ2): tool pose in, all branches out"
     )
     ik.add_argument(
-        "pose", nargs="*", type=float, metavar="X Y Z ROLL PITCH YAW",
+        "pose",
+        nargs="*",
+        type=float,
+        metavar="X Y Z ROLL PITCH YAW",
         help="tool position in m and fixed-axis roll, pitch, yaw (R = Rz(yaw)·Ry(pitch)·Rx(roll))",
     )
     ik.add_argument(
-        "--matrix", nargs=16, type=float, metavar="M",
+        "--matrix",
+        nargs=16,
+        type=float,
+        metavar="M",
         help="the tool pose as a 4×4 homogeneous matrix, 16 numbers row by row (instead of X…YAW)",
     )
     ik.add_argument("--theta2", type=float, help="the locked θ2 (default: θ2 of --seed)")
     ik.add_argument(
-        "--seed", nargs=7, type=float, metavar="Q",
+        "--seed",
+        nargs=7,
+        type=float,
+        metavar="Q",
         help="current joints: selects the branch nearest in the L∞ norm within the limits",
     )
     _common_options(ik)
@@ -52,7 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _common_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--arm", metavar="FILE", help="arm description file (default: packaged sra7)")
+    parser.add_argument(
+        "--arm", metavar="FILE", help="arm description file (default: packaged sra7)"
+    )
     parser.add_argument("--deg", action="store_true", help="angles in and out in degrees")
     parser.add_argument("--json", action="store_true", help="machine-readable output (docs/cli.md)")
 
@@ -84,8 +94,13 @@ def _pose_document(pose: np.ndarray, deg: bool) -> dict[str, Any]:
 
 def _format_numbers(values: Any, width: int = 10, digits: int = 4) -> str:
     return " ".join(
-        f"{v:{width}.{digits}f}" if math.isfinite(v) else f"{'—':>{width}}" for v in np.ravel(values)
+        f"{v:{width}.{digits}f}" if math.isfinite(v) else f"{'—':>{width}}"
+        for v in np.ravel(values)
     )
+
+
+def _format_error(value: float, width: int) -> str:
+    return f"{value:{width}.1e}" if math.isfinite(value) else f"{'—':>{width}}"
 
 
 def run_fk(args: argparse.Namespace) -> int:
@@ -94,13 +109,19 @@ def run_fk(args: argparse.Namespace) -> int:
     pose = forward_kinematics(arm, q)
     unit = "deg" if args.deg else "rad"
     if args.json:
-        print_json({"arm": arm.name, f"joints_{unit}": _from_rad(q, args.deg), "pose": _pose_document(pose, args.deg)})
+        print_json(
+            {
+                "arm": arm.name,
+                f"joints_{unit}": _from_rad(q, args.deg),
+                "pose": _pose_document(pose, args.deg),
+            }
+        )
         return EXIT_OK
     rpy = _from_rad(np.array(matrix_to_rpy(pose[:3, :3])), args.deg)
     print(f"arm {arm.name}")
-    print(f"joints ({unit})      {_format_numbers(_from_rad(q, args.deg))}")
-    print(f"position (m)       {_format_numbers(pose[:3, 3])}")
-    print(f"roll pitch yaw ({unit}) {_format_numbers(rpy)}")
+    print(f"{f'joints ({unit})':<21}{_format_numbers(_from_rad(q, args.deg))}")
+    print(f"{'position (m)':<21}{_format_numbers(pose[:3, 3])}")
+    print(f"{f'roll pitch yaw ({unit})':<21}{_format_numbers(rpy)}")
     print("matrix")
     for row in pose:
         print(f"  {_format_numbers(row)}")
@@ -110,10 +131,14 @@ def run_fk(args: argparse.Namespace) -> int:
 def _ik_target(args: argparse.Namespace) -> np.ndarray:
     if args.matrix is not None:
         if args.pose:
-            raise UsageError("give the pose either as X Y Z ROLL PITCH YAW or as --matrix, not both")
+            raise UsageError(
+                "give the pose either as X Y Z ROLL PITCH YAW or as --matrix, not both"
+            )
         return np.array(require_finite(args.matrix, "--matrix")).reshape(4, 4)
     if len(args.pose) != 6:
-        raise UsageError(f"expected 6 numbers X Y Z ROLL PITCH YAW (or --matrix), got {len(args.pose)}")
+        raise UsageError(
+            f"expected 6 numbers X Y Z ROLL PITCH YAW (or --matrix), got {len(args.pose)}"
+        )
     x, y, z, *rpy = require_finite(args.pose, "pose")
     roll, pitch, yaw = _to_rad(rpy, args.deg)
     return pose_from_xyz_rpy(x, y, z, roll, pitch, yaw)
@@ -149,10 +174,17 @@ def run_ik(args: argparse.Namespace) -> int:
     seed = None if args.seed is None else _to_rad(require_finite(args.seed, "--seed"), args.deg)
     if args.theta2 is None and seed is None:
         raise UsageError("give the locked θ2 with --theta2, or the current joints with --seed")
-    theta2 = float(seed[1]) if args.theta2 is None else float(_to_rad(require_finite([args.theta2], "--theta2"), args.deg)[0])
+    theta2 = (
+        float(seed[1])
+        if args.theta2 is None
+        else float(_to_rad(require_finite([args.theta2], "--theta2"), args.deg)[0])
+    )
     solution = solve_ik(arm, target, theta2)
     if all(b.reason is Reason.INVALID_INPUT for b in solution.branches):
-        raise UsageError("the pose is not a rigid transform (rotation not orthonormal with det +1, or last row not 0 0 0 1)")
+        raise UsageError(
+            "the pose is not a rigid transform "
+            "(rotation not orthonormal with det +1, or last row not 0 0 0 1)"
+        )
     selection = None if seed is None else select_branch(arm, solution, seed)
     unit = "deg" if args.deg else "rad"
     found = any(b.valid for b in solution.branches)
@@ -177,17 +209,20 @@ def run_ik(args: argparse.Namespace) -> int:
     return EXIT_OK if found else EXIT_NO_ANSWER
 
 
-def _print_ik_table(arm: ArmModel, solution: IKSolution, selection: Any, theta2: float, deg: bool) -> None:
+def _print_ik_table(
+    arm: ArmModel, solution: IKSolution, selection: Any, theta2: float, deg: bool
+) -> None:
     unit = "deg" if deg else "rad"
     print(f"arm {arm.name}, θ2 locked at {_from_rad(theta2, deg):.6g} {unit}")
     header = " ".join(f"{'θ' + str(j + 1):>10}" for j in range(7))
     print(f"{'#':>2} {'valid':<5} {header} {'pos err m':>10} {'rot err':>9}  reason")
     for i, branch in enumerate(solution.branches):
         mark = "*" if selection is not None and selection.index == i else " "
-        print(
-            f"{i:>2}{mark}{'yes' if branch.valid else 'no':<5} {_format_numbers(_from_rad(branch.q, deg))} "
-            f"{branch.position_residual:10.1e} {branch.orientation_residual:9.1e}  {branch.reason.name.lower()}"
-        )
+        valid = "yes" if branch.valid else "no"
+        joints = _format_numbers(_from_rad(branch.q, deg))
+        residuals = f"{_format_error(branch.position_residual, 10)} "
+        residuals += _format_error(branch.orientation_residual, 9)
+        print(f"{i:>2}{mark}{valid:<5} {joints} {residuals}  {branch.reason.name.lower()}")
     if selection is not None:
         if selection.q is None:
             print(f"no branch selected: {selection.reason.name.lower()}")

@@ -11,8 +11,6 @@ import pytest
 import yaml
 
 from controller.arm_model import ArmModelError, load_arm_model, parse_arm_model
-from controller.kinematics.fk import forward_kinematics
-from hil.plant.dh_chain import DHChain
 
 PACKAGED = Path(__file__).resolve().parents[1] / "controller" / "data" / "arm_sra7.yaml"
 
@@ -70,11 +68,11 @@ def test_bad_input_names_file_key_and_expectation(path: str, value: Any, message
 
 
 def test_unreadable_and_malformed_files(tmp_path: Path) -> None:
-    with pytest.raises(ArmModelError, match="missing.yaml: cannot read"):
+    with pytest.raises(ArmModelError, match=r"missing\.yaml: cannot read"):
         load_arm_model(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("lengths: [unclosed")
-    with pytest.raises(ArmModelError, match="bad.yaml: not valid YAML"):
+    with pytest.raises(ArmModelError, match=r"bad\.yaml: not valid YAML"):
         load_arm_model(bad)
 
 

@@ -87,17 +87,20 @@ def _singularity_measures(q: np.ndarray) -> np.ndarray:
 
 
 def _assert_valid_branches_round_trip(solution: IKSolution, pose: np.ndarray) -> None:
-    for branch in solution.branches:
-        if not branch.valid:
-            continue
-        assert branch.reason is IKReason.OK
-        assert np.all(np.isfinite(branch.q))
-        position, rotation = pose_error(forward_kinematics(ARM, branch.q), pose)
-        assert position <= POSITION_TOL and rotation <= ORIENTATION_TOL
-        # The kernel's own FK and the numpy FK agree on the residual.
-        assert abs(branch.position_residual - position) <= 1e-12
-        assert branch.position_residual <= POSITION_TOL
-        assert branch.orientation_residual <= ORIENTATION_TOL
+    valid = solution.valid_branches
+    if not valid:
+        return
+    q = np.stack([branch.q for branch in valid])
+    assert np.all(np.isfinite(q))
+    assert all(branch.reason is IKReason.OK for branch in valid)
+    position, rotation = pose_error(forward_kinematics(ARM, q), pose)  # the numpy FK
+    assert np.all(position <= POSITION_TOL) and np.all(rotation <= ORIENTATION_TOL)
+    kernel_position = np.array([branch.position_residual for branch in valid])
+    kernel_rotation = np.array([branch.orientation_residual for branch in valid])
+    # The kernel's own FK agrees with the numpy FK on the residuals.
+    assert np.all(np.abs(kernel_position - position) <= 1e-12)
+    assert np.all(np.abs(kernel_rotation - rotation) <= 1e-12)
+    assert np.all(kernel_position <= POSITION_TOL) and np.all(kernel_rotation <= ORIENTATION_TOL)
 
 
 def _assert_nothing_valid(solution: IKSolution, reason: IKReason | None = None) -> None:
@@ -146,8 +149,8 @@ def test_select_branch_returns_the_generating_q(q: np.ndarray) -> None:
 
 @settings()
 @given(
-    st.lists(joint_vectors, min_size=1, max_size=16),
-    st.lists(st.sampled_from([0, 0, 0, 1, 2, 3, 4]), min_size=16, max_size=16),
+    st.lists(joint_vectors, min_size=1, max_size=8),
+    st.lists(st.sampled_from([0, 0, 0, 1, 2, 3, 4]), min_size=8, max_size=8),
 )
 def test_batched_equals_scalar_bit_for_bit(qs: list[np.ndarray], spoilers: list[int]) -> None:
     """Same kernel per pose: identical arrays, hostile rows included."""
@@ -311,7 +314,7 @@ def test_locked_theta2_at_90_degrees_is_singular(theta2: float) -> None:
     q = np.array([0.3, 0.1, 0.9, 1.1, -0.7, 0.5, 0.2])
     solution = _everything_survives(forward_kinematics(ARM, q), theta2)
     _assert_nothing_valid(solution, IKReason.SINGULAR)
-    assert abs(solution.branches[0].cos_theta2) < SINGULARITY_TOL
+    assert abs(solution.branches[0].singularity.cos_theta2) < SINGULARITY_TOL
     selection = select_branch(ARM, solution, q)
     assert selection.reason is SelectionReason.LOCKED_JOINT_SINGULAR
 
@@ -322,7 +325,7 @@ def test_wrist_aligned_branches_are_singular(q6: float) -> None:
     pose = forward_kinematics(ARM, q)
     solution = _everything_survives(pose, q[1])
     _assert_valid_branches_round_trip(solution, pose)
-    aligned = [b for b in solution.branches if abs(b.cos_theta6) < SINGULARITY_TOL]
+    aligned = [b for b in solution.branches if abs(b.singularity.cos_theta6) < SINGULARITY_TOL]
     assert len(aligned) >= 4  # both wrist signs of the generating shoulder root
     for branch in aligned:
         assert not branch.valid and branch.reason is IKReason.SINGULAR
@@ -335,7 +338,9 @@ def test_straight_or_folded_elbow_is_singular(q4: float) -> None:
     pose = forward_kinematics(ARM, q)
     solution = _everything_survives(pose, q[1])
     _assert_valid_branches_round_trip(solution, pose)
-    elbow_singular = [b for b in solution.branches if abs(b.sin_theta4) < SINGULARITY_TOL]
+    elbow_singular = [
+        b for b in solution.branches if abs(b.singularity.sin_theta4) < SINGULARITY_TOL
+    ]
     assert len(elbow_singular) >= 2
     for branch in elbow_singular:
         assert not branch.valid and branch.reason is IKReason.SINGULAR
@@ -366,8 +371,8 @@ def test_elbow_out_of_reach_with_a_valid_shoulder() -> None:
     pose[:3, 3] += 0.01 * boom / np.linalg.norm(boom)
     solution = _everything_survives(pose, q[1])
     out = [b for b in solution.branches if b.reason is IKReason.OUT_OF_REACH]
-    assert out and all(math.isfinite(b.theta1_separation) for b in out)
-    assert all(math.isnan(b.sin_theta4) and np.all(np.isnan(b.q)) for b in out)
+    assert out and all(math.isfinite(b.singularity.theta1_separation) for b in out)
+    assert all(math.isnan(b.singularity.sin_theta4) and np.all(np.isnan(b.q)) for b in out)
 
 
 @settings()

@@ -19,13 +19,14 @@ seed (ties: the lowest branch number).
 θ2 search (`solve_with_theta2_search`). 1) θ2 = seed[1], the paper's way. 2) If no branch is
 accepted there, try θ2 = seed[1] ± k·h, k = 1, 2, … up to the span (both directions, inside
 joint 2's limits), with span = min(max_span, jump tolerance of joint 2) and
-h = min(step, span / 8); all grid points are solved in one batched call. A candidate is
-accepted when `select_branch` accepts a branch whose singularity measures are all at least
-`singularity_margin` (so the search never lands on the edge of the singularity it escapes).
-3) The smallest accepted k wins (both directions if tied); the interval between it and the
-previous, rejected, grid point is bisected down to `resolution`, which moves θ2 to within
-`resolution` of the nearest acceptable value on that side. If nothing in the span is
-accepted, the result carries the locked attempt's reason. Details: docs/kinematics.md.
+h = min(step, span / 8), solved outward in batched blocks of 8 steps per direction until a
+block holds an accepted point. A candidate is accepted when `select_branch` accepts a
+branch whose singularity measures are all at least `singularity_margin` (so the search
+never lands on the edge of the singularity it escapes). 3) The smallest accepted k wins
+(both directions if tied); the interval between it and the previous, rejected, grid point
+is refined (split in 8 per round, keeping the accepted point nearest the rejected end) down
+to `resolution`. If nothing in the span is accepted, the result carries the locked
+attempt's reason. Details: docs/kinematics.md.
 """
 
 from __future__ import annotations
@@ -55,7 +56,10 @@ DEFAULT_THETA2_STEP = math.radians(1.0)
 DEFAULT_THETA2_SPAN = math.radians(90.0)
 DEFAULT_SEARCH_MARGIN = 1e-2  # ≈ 0.57° from cos θ2 = 0, cos θ6 = 0, sin θ4 = 0, merged θ1
 DEFAULT_THETA2_RESOLUTION = 1e-5  # rad
+PARALLEL_MIN_POSES = 128  # smaller batches run in the calling thread
 MIN_GRID_STEPS = 8  # grid points per direction at least, however small the span
+GRID_BLOCK = 8  # grid steps per direction solved per batched call
+REFINE_SPLIT = 8  # the refinement cuts the bracketing interval into this many parts per round
 
 # One solve's raw outputs: q (8, 7), valid (8,), residual (8, 2), measures (8, 4), reason (8,).
 IKArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -71,6 +75,10 @@ class IKReason(IntEnum):
     RESIDUAL_TOO_LARGE = _kernel.REASON_RESIDUAL
 
 
+Reason = IKReason  # the short name controller/cli_kinematics.py uses
+_IK_REASONS = tuple(IKReason(code) for code in range(len(IKReason)))
+
+
 class SelectionReason(Enum):
     """The outcome of choosing one joint vector (for a controller to log and act on)."""
 
@@ -83,7 +91,22 @@ class SelectionReason(Enum):
     RESIDUAL_TOO_LARGE = "the closed form did not reproduce the pose (numerical failure)"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
+class SingularityMeasures:
+    """The four quantities whose zeros make the locked-θ2 method singular (SPEC §2)."""
+
+    cos_theta2: float
+    cos_theta6: float  # signed: σ·|n × a|
+    sin_theta4: float  # signed, as θ4
+    theta1_separation: float  # rad, angle between the two θ1 roots, in [0, π]
+
+    def smallest(self) -> float:
+        """min |measure|: NaN when a measure is undefined for the branch."""
+        values = (self.cos_theta2, self.cos_theta6, self.sin_theta4, self.theta1_separation)
+        return float(np.min(np.abs(values)))
+
+
+@dataclass(frozen=True, slots=True)
 class IKBranch:
     """One of the 8 branches; `q` is read-only, NaN where the branch has no solution."""
 
@@ -92,10 +115,7 @@ class IKBranch:
     valid: bool
     position_residual: float  # m, |p_FK(q) − p|; NaN when not computed
     orientation_residual: float  # rad, angle of R_FK(q)ᵀ·R; NaN when not computed
-    cos_theta2: float
-    cos_theta6: float
-    sin_theta4: float
-    theta1_separation: float  # rad, angle between the two θ1 roots, in [0, π]
+    singularity: SingularityMeasures  # NaN where undefined
     reason: IKReason
 
     @property
@@ -114,7 +134,7 @@ class IKBranch:
         return 1 if self.index % 2 == 0 else -1
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class IKSolution:
     """All 8 branches for one pose at one θ2."""
 
@@ -131,7 +151,7 @@ class IKSolution:
         return any(b.valid for b in self.branches)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class IKBatch:
     """Raw results for N poses: the kernel's arrays with a leading N."""
 
@@ -151,13 +171,13 @@ class IKBatch:
         return self.residual[..., 1]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Selection:
     """The chosen joint vector, or None with the reason nothing was chosen."""
 
     q: np.ndarray | None
     reason: SelectionReason
-    branch: int | None = None
+    index: int | None = None  # the chosen branch
     distance: float = math.inf  # rad, L∞ distance from the seed
 
     @property
@@ -165,7 +185,7 @@ class Selection:
         return self.reason is SelectionReason.OK
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Theta2SearchResult:
     """The outcome of the locked attempt and, if it failed, of the θ2 search."""
 
@@ -241,6 +261,10 @@ def _as_pose(pose: np.ndarray) -> np.ndarray:
     return array
 
 
+# The scalar kernel's work array: one is enough, as the kernel holds the GIL while it runs.
+_SCRATCH = np.empty(_kernel.SCRATCH_SHAPE)
+
+
 def _empty_outputs(leading: tuple[int, ...] = ()) -> IKArrays:
     return (
         np.empty((*leading, BRANCH_COUNT, JOINT_COUNT)),
@@ -261,7 +285,7 @@ def solve_ik_arrays(
     model = packed_model(arm)
     if out is None:
         out = _empty_outputs()
-    _kernel.solve_pose(_as_pose(pose), float(theta2), model, *out)
+    _kernel.solve_pose(_as_pose(pose), float(theta2), model, *out, _SCRATCH)
     return out
 
 
@@ -270,18 +294,18 @@ def solve_ik(arm: ArmModel, pose: np.ndarray, theta2: float) -> IKSolution:
     pose = _as_pose(pose)
     q, valid, residual, measures, reason = solve_ik_arrays(arm, pose, theta2)
     q.setflags(write=False)
+    # Python floats in bulk (tolist) rather than one numpy scalar conversion per field.
+    valid_list, residual_list = valid.tolist(), residual.tolist()
+    measure_list, reason_list = measures.tolist(), reason.tolist()
     branches = tuple(
         IKBranch(
-            index=b,
-            q=q[b],
-            valid=bool(valid[b]),
-            position_residual=float(residual[b, 0]),
-            orientation_residual=float(residual[b, 1]),
-            cos_theta2=float(measures[b, _kernel.MEASURE_COS_THETA2]),
-            cos_theta6=float(measures[b, _kernel.MEASURE_COS_THETA6]),
-            sin_theta4=float(measures[b, _kernel.MEASURE_SIN_THETA4]),
-            theta1_separation=float(measures[b, _kernel.MEASURE_THETA1_SEPARATION]),
-            reason=IKReason(int(reason[b])),
+            b,
+            q[b],
+            valid_list[b],
+            residual_list[b][0],
+            residual_list[b][1],
+            SingularityMeasures(*measure_list[b]),
+            _IK_REASONS[reason_list[b]],
         )
         for b in range(BRANCH_COUNT)
     )
@@ -291,11 +315,16 @@ def solve_ik(arm: ArmModel, pose: np.ndarray, theta2: float) -> IKSolution:
 
 
 def solve_ik_batch(
-    arm: ArmModel, poses: np.ndarray, theta2: float | np.ndarray
+    arm: ArmModel,
+    poses: np.ndarray,
+    theta2: float | np.ndarray,
+    out: IKBatch | None = None,
 ) -> IKBatch:
     """The locked-θ2 IK for N poses (N, 4, 4) at θ2 (scalar or (N,)), in parallel.
 
-    Runs the same scalar kernel per pose, so each row equals `solve_ik_arrays` bit for bit.
+    Runs the same scalar kernel per pose, so each row equals `solve_ik_arrays` bit for bit;
+    threads only from PARALLEL_MIN_POSES poses on. `out` (an earlier result for the same N)
+    is overwritten and returned instead of allocating ~850 bytes per pose afresh.
     """
     model = packed_model(arm)
     poses = np.array(poses, dtype=np.float64, order="C", copy=None)
@@ -309,11 +338,14 @@ def solve_ik_batch(
         theta2_array = np.full(count, float(theta2_array))
     elif theta2_array.shape != (count,):
         raise ValueError(f"theta2: expected a scalar or shape ({count},), got {theta2_array.shape}")
-    else:
-        theta2_array = np.array(theta2_array, dtype=np.float64, order="C")
-    q, valid, residual, measures, reason = _empty_outputs((count,))
-    _kernel.solve_poses(poses, theta2_array, model, q, valid, residual, measures, reason)
-    return IKBatch(q, valid, residual, measures, reason, theta2_array)
+    if out is None:
+        out = IKBatch(*_empty_outputs((count,)), theta2=np.empty(count))
+    elif out.q.shape != (count, BRANCH_COUNT, JOINT_COUNT):
+        raise ValueError(f"out: holds {out.q.shape[0]} poses, not {count}")
+    out.theta2[:] = theta2_array
+    kernel = _kernel.solve_poses if count >= PARALLEL_MIN_POSES else _kernel.solve_poses_serial
+    kernel(poses, out.theta2, model, out.q, out.valid, out.residual, out.measures, out.reason)
+    return out
 
 
 # --- selection --------------------------------------------------------------------------
@@ -397,35 +429,32 @@ def _choose(
     rows = np.arange(q.shape[0])
     best_distance = distance[rows, best]
     found = np.isfinite(best_distance)
+    # Vectorised "furthest stage reached", then the kernel's codes when nothing was valid.
+    why = SelectionReason
+    stages = (
+        (stage_limits.any(axis=-1), why.JUMP_TOO_LARGE),
+        (stage_margin.any(axis=-1), why.JOINT_LIMITS),
+        (stage_valid.any(axis=-1), why.LOCKED_JOINT_SINGULAR),
+        (np.all(reason == IKReason.INVALID_INPUT, axis=-1), why.INVALID_INPUT),
+        # Another θ2 may help a singular branch: the most actionable reason first.
+        (np.any(reason == IKReason.SINGULAR, axis=-1), why.LOCKED_JOINT_SINGULAR),
+        (np.any(reason == IKReason.RESIDUAL_TOO_LARGE, axis=-1), why.RESIDUAL_TOO_LARGE),
+    )
     reasons: list[SelectionReason] = []
     for m in range(q.shape[0]):
-        if found[m]:
-            reasons.append(SelectionReason.OK)
-        elif stage_limits[m].any():
-            reasons.append(SelectionReason.JUMP_TOO_LARGE)
-        elif stage_margin[m].any():
-            reasons.append(SelectionReason.JOINT_LIMITS)
-        elif stage_valid[m].any():
-            reasons.append(SelectionReason.LOCKED_JOINT_SINGULAR)
-        else:
-            reasons.append(_reason_without_valid(reason[m]))
+        outcome = SelectionReason.OK if found[m] else SelectionReason.NO_SOLUTION_OUT_OF_REACH
+        if not found[m]:
+            for hit, stage_reason in stages:
+                if hit[m]:
+                    outcome = stage_reason
+                    break
+        reasons.append(outcome)
     return _Choice(
         branch=np.where(found, best, -1),
         q=mapped[rows, best],
         distance=best_distance,
         reason=reasons,
     )
-
-
-def _reason_without_valid(codes: np.ndarray) -> SelectionReason:
-    """The most actionable reason when no branch is valid."""
-    if np.all(codes == IKReason.INVALID_INPUT):
-        return SelectionReason.INVALID_INPUT
-    if np.any(codes == IKReason.SINGULAR):
-        return SelectionReason.LOCKED_JOINT_SINGULAR  # another θ2 may help
-    if np.any(codes == IKReason.RESIDUAL_TOO_LARGE):
-        return SelectionReason.RESIDUAL_TOO_LARGE
-    return SelectionReason.NO_SOLUTION_OUT_OF_REACH
 
 
 def _selection(choice: _Choice, m: int = 0) -> Selection:
@@ -436,7 +465,7 @@ def _selection(choice: _Choice, m: int = 0) -> Selection:
     return Selection(
         q=q,
         reason=SelectionReason.OK,
-        branch=int(choice.branch[m]),
+        index=int(choice.branch[m]),
         distance=float(choice.distance[m]),
     )
 
@@ -461,7 +490,10 @@ def select_branch(
     q = np.stack([b.q for b in solution.branches])[None]
     valid = np.array([b.valid for b in solution.branches])[None]
     measures = np.array(
-        [[b.cos_theta2, b.cos_theta6, b.sin_theta4, b.theta1_separation] for b in solution.branches]
+        [
+            [m.cos_theta2, m.cos_theta6, m.sin_theta4, m.theta1_separation]
+            for m in (b.singularity for b in solution.branches)
+        ]
     )[None]
     reason = np.array([int(b.reason) for b in solution.branches], dtype=np.int8)[None]
     choice = _choose(arm, q, valid, measures, reason, seed_array, jump, singularity_margin)
@@ -483,6 +515,19 @@ def _select_raw(
 # --- θ2 search ----------------------------------------------------------------------------
 
 
+def _evaluate(
+    arm: ArmModel,
+    pose: np.ndarray,
+    theta2: np.ndarray,
+    seed: np.ndarray,
+    jump: np.ndarray | None,
+    margin: float,
+) -> _Choice:
+    """Solve and select at several θ2 values in one batched call."""
+    batch = solve_ik_batch(arm, np.broadcast_to(pose, (theta2.size, 4, 4)), theta2)
+    return _choose(arm, batch.q, batch.valid, batch.measures, batch.reason, seed, jump, margin)
+
+
 def solve_with_theta2_search(
     arm: ArmModel,
     pose: np.ndarray,
@@ -494,7 +539,13 @@ def solve_with_theta2_search(
     singularity_margin: float = DEFAULT_SEARCH_MARGIN,
     resolution: float = DEFAULT_THETA2_RESOLUTION,
 ) -> Theta2SearchResult:
-    """IK with θ2 locked at seed[1]; if that fails, the nearest θ2 that works (module docstring)."""
+    """IK with θ2 locked at seed[1]; if that fails, the nearest θ2 that works (module docstring).
+
+    The grid is solved outward in blocks of GRID_BLOCK steps per direction, stopping at the
+    first block with an accepted point; the refinement splits the bracketing interval into
+    REFINE_SPLIT parts per round (one batched call for both directions), i.e. a bisection
+    that takes log_8 instead of log_2 rounds.
+    """
     if not (step > 0 and max_span >= 0 and resolution > 0 and singularity_margin >= 0):
         raise ValueError("step and resolution must be > 0, max_span and singularity_margin >= 0")
     seed_array = _seed_array(seed)
@@ -509,54 +560,54 @@ def solve_with_theta2_search(
         return Theta2SearchResult(locked, theta2_now, locked.reason, False, 1)
 
     span = float(max_span) if jump is None else min(float(max_span), float(jump[1]))
+    evaluations = 1
     if span <= 0.0:
-        return Theta2SearchResult(locked, theta2_now, locked.reason, False, 1)
+        return Theta2SearchResult(locked, theta2_now, locked.reason, False, evaluations)
     grid_step = min(float(step), span / MIN_GRID_STEPS)
     count = math.floor(span / grid_step + 1e-9)
-    ks = np.arange(1, count + 1)
-    offsets = np.concatenate([ks * grid_step, -ks * grid_step])
-    candidates = theta2_now + offsets
-    inside = (candidates >= arm.lower_limit[1] - LIMIT_SLACK) & (
-        candidates <= arm.upper_limit[1] + LIMIT_SLACK
-    )
-    offsets, candidates = offsets[inside], candidates[inside]
-    evaluations = 1 + candidates.size
-    if candidates.size == 0:
-        return Theta2SearchResult(locked, theta2_now, locked.reason, True, evaluations)
-    poses = np.broadcast_to(pose, (candidates.size, 4, 4))
-    batch = solve_ik_batch(arm, poses, candidates)
-    choice = _choose(
-        arm, batch.q, batch.valid, batch.measures, batch.reason, seed_array, jump,
-        singularity_margin,
-    )  # fmt: skip
-    accepted = choice.branch >= 0
-    if not accepted.any():
+    low = arm.lower_limit[1] - LIMIT_SLACK - theta2_now
+    high = arm.upper_limit[1] + LIMIT_SLACK - theta2_now
+
+    # 1) The grid, outward: offsets ±k·h, nearest first.
+    brackets: list[tuple[float, float, Selection]] = []  # (bad offset, good offset, good)
+    for first in range(1, count + 1, GRID_BLOCK):
+        ks = np.arange(first, min(first + GRID_BLOCK, count + 1))
+        offsets = np.concatenate([ks * grid_step, -ks * grid_step])
+        offsets = offsets[(offsets >= low) & (offsets <= high)]
+        if offsets.size == 0:
+            break
+        choice = _evaluate(arm, pose, theta2_now + offsets, seed_array, jump, singularity_margin)
+        evaluations += offsets.size
+        accepted = choice.branch >= 0
+        if accepted.any():
+            nearest = np.min(np.abs(offsets[accepted]))
+            for index in np.flatnonzero(accepted & (np.abs(offsets) <= nearest + 1e-12)):
+                good = float(offsets[index])
+                bad = good - math.copysign(grid_step, good)
+                brackets.append((bad, good, _selection(choice, index)))
+            break
+    if not brackets:
         return Theta2SearchResult(locked, theta2_now, locked.reason, True, evaluations)
 
-    nearest = np.min(np.abs(offsets[accepted]))
-    best: tuple[float, float, Selection] | None = None  # (|offset|, distance, selection)
-    for direction in (1.0, -1.0):
-        hit = accepted & np.isclose(offsets, direction * nearest, rtol=0.0, atol=1e-12)
-        if not hit.any():
-            continue
-        index = int(np.flatnonzero(hit)[0])
-        good, good_selection = float(offsets[index]), _selection(choice, index)
-        bad = good - direction * grid_step  # rejected: a grid point nearer, or the locked θ2
-        while abs(good - bad) > resolution:
-            middle = 0.5 * (good + bad)
-            trial = _select_raw(
-                arm, solve_ik_arrays(arm, pose, theta2_now + middle), seed_array, jump,
-                singularity_margin,
-            )  # fmt: skip
-            evaluations += 1
-            if trial.ok:
-                good, good_selection = middle, trial
+    # 2) Refinement: the bad end is rejected (a nearer grid point, or the locked θ2), the
+    # good end accepted; keep the accepted point nearest the bad end each round.
+    fractions = np.arange(1, REFINE_SPLIT) / REFINE_SPLIT
+    while max(abs(good - bad) for bad, good, _ in brackets) > resolution:
+        points = np.concatenate([bad + (good - bad) * fractions for bad, good, _ in brackets])
+        choice = _evaluate(arm, pose, theta2_now + points, seed_array, jump, singularity_margin)
+        evaluations += points.size
+        refined = []
+        for b, (bad, good, selection) in enumerate(brackets):
+            part = slice(b * fractions.size, (b + 1) * fractions.size)
+            hits = np.flatnonzero(choice.branch[part] >= 0)
+            if hits.size:
+                j = int(hits[0])
+                new_bad = bad if j == 0 else float(points[part][j - 1])
+                index = b * fractions.size + j
+                refined.append((new_bad, float(points[index]), _selection(choice, index)))
             else:
-                bad = middle
-        candidate = (abs(good), good_selection.distance, good_selection)
-        if best is None or candidate[:2] < best[:2]:
-            best = candidate
-    assert best is not None
-    selection = best[2]
+                refined.append((float(points[part][-1]), good, selection))
+        brackets = refined
+    _, good, selection = min(brackets, key=lambda item: (abs(item[1]), item[2].distance))
     assert selection.q is not None
     return Theta2SearchResult(selection, float(selection.q[1]), locked.reason, True, evaluations)

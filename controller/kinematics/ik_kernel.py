@@ -2,10 +2,11 @@
 
 One scalar kernel, `solve_pose`, solves all 8 branches for one pose and a given θ2 and
 writes into caller-owned arrays; the batched kernel `solve_poses` runs that same function
-per pose under `prange`, so a batched result is bit-for-bit the scalar result. Everything
-here is plain numba-subset Python: with NUMBA_DISABLE_JIT=1 it runs unchanged (and slowly)
-as ordinary Python, which is why every division, square root and arccos is guarded by hand
-(pure Python raises where compiled code would return NaN).
+per pose under `prange` (and `solve_poses_serial` in a plain loop, for small batches), so a
+batched result is bit-for-bit the scalar result. Everything here is plain numba-subset
+Python: with NUMBA_DISABLE_JIT=1 it runs unchanged (and slowly) as ordinary Python, which
+is why every division, square root, floor and arccos is guarded by hand (pure Python
+raises where compiled code would return NaN).
 
 The arm enters only as a packed float64 vector (`MODEL_*` layout below, built by
 `controller.kinematics.ik.packed_model`): the named lengths for the closed form and the DH
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit, prange
 
 BRANCH_COUNT = 8
@@ -64,24 +66,26 @@ MODEL_DH = 12  # 7 rows of (offset, d, a, cos α, sin α)
 MODEL_DH_WIDTH = 5
 MODEL_SIZE = MODEL_DH + JOINT_COUNT * MODEL_DH_WIDTH
 
+# The only relaxation of IEEE semantics: a·b + c may be fused into one FMA (one rounding
+# instead of two, so never less accurate; NaN, inf and signed zeros keep their meaning).
+# About 12 % faster here; every error bound in docs/kinematics.md still holds.
+_FMA = {"contract"}
+
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FMA)
 def _wrap(angle: float) -> float:
-    """The equivalent angle in [−π, π).
+    """The equivalent angle in [−π, π) (to rounding); NaN/inf pass through.
 
-    By repeated ±2π: every input here lies within a few turns, and this needs neither a
-    division nor math.floor (which raises on NaN in pure Python). NaN/inf pass through.
+    angle − 2π·⌊(angle + π)/2π⌋ without branches on the value (a data-dependent loop
+    mispredicts); the guard exists because math.floor raises on NaN in pure Python.
     """
     if not math.isfinite(angle):
         return angle
-    while angle >= _PI:
-        angle -= _TWO_PI
-    while angle < -_PI:
-        angle += _TWO_PI
-    return angle
+    return angle - _TWO_PI * math.floor((angle + _PI) * _INV_TWO_PI)
 
 
 # Taylor coefficients of sin and cos (±1/k!). On the reduced range |r| ≤ π/4 the first
@@ -101,17 +105,13 @@ _TWO_OVER_PI = 2.0 / math.pi
 _SINCOS_MAX = 1.0e5  # beyond this, hand over to libm
 
 
-@njit(cache=True, inline="always")
-def _sincos(x: float) -> tuple[float, float]:
-    """(sin x, cos x) to ~1 ulp, about three times faster than libm's sincos here.
+@njit(cache=True, inline="always", fastmath=_FMA)
+def _sincos_core(x: float) -> tuple[float, float]:
+    """(sin x, cos x) for |x| ≤ _SINCOS_MAX, to ~1 ulp, with no call and no branch.
 
-    The FK check needs ~40 of these per pose and libm was most of the batched kernel's
-    time. Branch-free after the range check (the quadrant picks by select and sign), and
-    the polynomials in Estrin form to shorten the dependency chain. Tested against
-    math.sin / math.cos in tests/test_ik.py.
+    Branch-free (the quadrant is picked by select and sign) so that a loop of it
+    vectorises, and the polynomials in Estrin form to shorten the dependency chain.
     """
-    if not abs(x) <= _SINCOS_MAX:  # also NaN and inf
-        return math.sin(x), math.cos(x)
     k = math.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - k * _PIO2_HI) - k * _PIO2_MID) - k * _PIO2_LO
     r2 = r * r
@@ -133,6 +133,26 @@ def _sincos(x: float) -> tuple[float, float]:
     return sin_sign * (cos_r if swap else sin_r), cos_sign * (sin_r if swap else cos_r)
 
 
+@njit(cache=True, inline="always", fastmath=_FMA)
+def _sincos(x: float) -> tuple[float, float]:
+    """(sin x, cos x) to ~1 ulp; libm beyond |x| > _SINCOS_MAX and for NaN/inf.
+
+    libm's sin and cos were most of the batched kernel's time (tests/test_ik.py checks
+    this one against math.sin and math.cos).
+    """
+    if not abs(x) <= _SINCOS_MAX:  # also NaN and inf
+        return math.sin(x), math.cos(x)
+    return _sincos_core(x)
+
+
+@njit(cache=True, inline="always", fastmath=_FMA)
+def _sincos_array(x, sine, cosine) -> None:
+    """_sincos_core over a 1-D array; LLVM vectorises the loop (4 angles per instruction
+    with AVX2), several times faster than one call per angle. Needs |x| ≤ _SINCOS_MAX."""
+    for i in range(x.shape[0]):
+        sine[i], cosine[i] = _sincos_core(x[i])
+
+
 # atan2 by reduction to |u| ≤ tan(π/32) around five centres (0, π/16, π/8, 3π/16, π/4 in
 # angle; tan of each as a double, its exact arctangent from libm at import) and the series
 # atan u = u − u³/3 + … − u¹⁵/15, whose first omitted term u¹⁷/17 is below 5e-18·|u|.
@@ -150,13 +170,13 @@ _ATAN_B4 = math.tan(7.0 * _PI / 32.0)
 _PIO2 = 0.5 * math.pi
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FMA)
 def _atan2(y: float, x: float) -> float:
-    """atan2(y, x) to ~1 ulp, about three times faster than libm's here.
+    """atan2(y, x) to ~1 ulp, branch-free on the hot path: about twice libm's throughput here.
 
     One division does both the octant ratio and the shift to the nearest centre:
-    atan(n/d) = c_k + atan((n − t_k·d)/(d + t_k·n)). Zeros, NaN and inf go to libm.
-    Tested against math.atan2 in tests/test_ik.py.
+    atan(n/d) = c_k + atan((n − t_k·d)/(d + t_k·n)). Zeros, NaN, inf and extreme
+    magnitudes go to libm. Tested against math.atan2 in tests/test_ik.py.
     """
     ax = abs(x)
     ay = abs(y)
@@ -167,16 +187,15 @@ def _atan2(y: float, x: float) -> float:
         # zero/zero, NaN, inf, or magnitudes where den + t·num could overflow or
         # subnormals lose bits: rare here, exact in libm.
         return math.atan2(y, x)
-    if num <= den * _ATAN_B1:
-        tk, ck = 0.0, 0.0
-    elif num <= den * _ATAN_B2:
-        tk, ck = _ATAN_T1, _ATAN_C1
-    elif num <= den * _ATAN_B3:
-        tk, ck = _ATAN_T2, _ATAN_C2
-    elif num <= den * _ATAN_B4:
-        tk, ck = _ATAN_T3, _ATAN_C3
-    else:
-        tk, ck = 1.0, _ATAN_C4
+    above1 = num > den * _ATAN_B1
+    above2 = num > den * _ATAN_B2
+    above3 = num > den * _ATAN_B3
+    above4 = num > den * _ATAN_B4
+    # Nested selects (compiled to blends, no jumps) pick the centre.
+    tk = 1.0 if above4 else (_ATAN_T3 if above3 else (_ATAN_T2 if above2 else (
+        _ATAN_T1 if above1 else 0.0)))  # fmt: skip
+    ck = _ATAN_C4 if above4 else (_ATAN_C3 if above3 else (_ATAN_C2 if above2 else (
+        _ATAN_C1 if above1 else 0.0)))  # fmt: skip
     u = (num - tk * den) / (den + tk * num)
     u2 = u * u
     u4 = u2 * u2
@@ -187,20 +206,18 @@ def _atan2(y: float, x: float) -> float:
         + u8 * ((-1.0 / 11.0 + u2 / 13.0) + u4 * (-1.0 / 15.0))
     )
     angle = ck + (u + (u * u2) * poly)
-    if swap:
-        angle = _PIO2 - angle
-    if x < 0.0:
-        angle = _PI - angle
+    angle = _PIO2 - angle if swap else angle
+    angle = _PI - angle if x < 0.0 else angle
     return math.copysign(angle, y)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FMA)
 def _acos(x: float) -> float:
     """arccos for x in [−1, 1] as atan2(√((1−x)(1+x)), x): accurate near ±1, and fast."""
     return _atan2(math.sqrt((1.0 - x) * (1.0 + x)), x)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FMA)
 def _clip_unit(x: float) -> float:
     """Clip to [−1, 1]; NaN stays NaN (min/max would not agree between numba and Python)."""
     if x > 1.0:
@@ -210,18 +227,21 @@ def _clip_unit(x: float) -> float:
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FMA)
 def pose_is_valid(pose) -> bool:
-    """Finite, bottom row (0, 0, 0, 1), RᵀR ≈ I and det R ≈ +1 within the stated tolerances."""
-    for i in range(4):
-        for j in range(4):
-            if not math.isfinite(pose[i, j]):
-                return False
-    if (
-        abs(pose[3, 0]) > ORTHONORMAL_TOL
-        or abs(pose[3, 1]) > ORTHONORMAL_TOL
-        or abs(pose[3, 2]) > ORTHONORMAL_TOL
-        or abs(pose[3, 3] - 1.0) > ORTHONORMAL_TOL
+    """Finite, bottom row (0, 0, 0, 1), RᵀR ≈ I and det R ≈ +1 within the stated tolerances.
+
+    Every test is written `value <= tolerance`, which NaN fails and which inf fails through
+    the products it enters, so no separate finiteness loop is needed.
+    """
+    tol = ORTHONORMAL_TOL
+    if not (math.isfinite(pose[0, 3]) and math.isfinite(pose[1, 3]) and math.isfinite(pose[2, 3])):
+        return False
+    if not (
+        abs(pose[3, 0]) <= tol
+        and abs(pose[3, 1]) <= tol
+        and abs(pose[3, 2]) <= tol
+        and abs(pose[3, 3] - 1.0) <= tol
     ):
         return False
     for i in range(3):
@@ -229,7 +249,7 @@ def pose_is_valid(pose) -> bool:
             dot = pose[0, i] * pose[0, j] + pose[1, i] * pose[1, j] + pose[2, i] * pose[2, j]
             if i == j:
                 dot -= 1.0
-            if abs(dot) > ORTHONORMAL_TOL:
+            if not abs(dot) <= tol:
                 return False
     det = (
         pose[0, 0] * (pose[1, 1] * pose[2, 2] - pose[2, 1] * pose[1, 2])
@@ -244,16 +264,14 @@ def pose_is_valid(pose) -> bool:
 _IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 
 
-@njit(cache=True, inline="always")
-def _dh_step(f, theta, model, joint):
-    """f·A_joint(θ) with A = Rz(θ + offset)·Tz(d)·Tx(a)·Rx(α) from the packed DH table."""
+@njit(cache=True, inline="always", fastmath=_FMA)
+def _dh_step(f, st, ct, model, joint):
+    """f·A_joint with A = Rz(t)·Tz(d)·Tx(a)·Rx(α), t = θ + offset, given st, ct = sin t, cos t."""
     row = MODEL_DH + MODEL_DH_WIDTH * joint
-    t = theta + model[row]
     d = model[row + 1]
     a = model[row + 2]
     ca = model[row + 3]
     sa = model[row + 4]
-    st, ct = _sincos(t)
     r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz = f
     # p += R·(a·ct, a·st, d);  R = R·[[ct, −st·ca, st·sa], [st, ct·ca, −ct·sa], [0, sa, ca]]
     return (
@@ -272,7 +290,7 @@ def _dh_step(f, theta, model, joint):
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FMA)
 def _compose(f, g):
     """The rigid product f·g."""
     f00, f01, f02, f10, f11, f12, f20, f21, f22, fx, fy, fz = f
@@ -293,7 +311,7 @@ def _compose(f, g):
     )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FMA)
 def _base_frame(model):
     """T_10: the base translation ΔP."""
     return (
@@ -302,7 +320,7 @@ def _base_frame(model):
     )  # fmt: skip
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=_FMA)
 def _frame_residual(f, pose) -> tuple[float, float]:
     """Position (m) and rotation angle (rad) between the frame f and the target pose."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz = f
@@ -332,35 +350,37 @@ def _frame_residual(f, pose) -> tuple[float, float]:
     return position, math.atan2(sine, cosine)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FMA)
 def fk_frame(q_row, model):
     """FK of one joint vector as a 12-tuple frame: T_10·A_1·…·A_7, a plain loop over the rows."""
     f = _base_frame(model)
     for joint in range(JOINT_COUNT):
-        f = _dh_step(f, q_row[joint], model, joint)
+        st, ct = _sincos(q_row[joint] + model[MODEL_DH + MODEL_DH_WIDTH * joint])
+        f = _dh_step(f, st, ct, model, joint)
     return f
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FMA)
 def fk_residual(q_row, model, pose) -> tuple[float, float]:
     """Position (m) and rotation (rad) distance between FK(q_row) and `pose`."""
     return _frame_residual(fk_frame(q_row, model), pose)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FMA)
 def _fill_reason(reason, code: int) -> None:
     for b in range(BRANCH_COUNT):
         reason[b] = code
 
 
-@njit(cache=True)
-def solve_pose(pose, theta2, model, q, valid, residual, measures, reason) -> None:
+@njit(cache=True, fastmath=_FMA)
+def solve_pose(pose, theta2, model, q, valid, residual, measures, reason, scratch) -> None:
     """All 8 branches of the locked-θ2 IK for one pose (4, 4) and θ2 (rad).
 
     Outputs (overwritten): q (8, 7) rad, NaN where a branch has no value; valid (8,) bool;
     residual (8, 2) FK position (m) / orientation (rad) residual, NaN when not computed;
     measures (8, 4) cos θ2, cos θ6, sin θ4, θ1 separation, NaN where undefined;
-    reason (8,) REASON_* code. Never raises for any float input.
+    reason (8,) REASON_* code. scratch: a (3, 56) float64 work array (contents ignored;
+    passed in so that no call allocates). Never raises for any float input.
     """
     nan = math.nan
     for b in range(BRANCH_COUNT):
@@ -412,11 +432,14 @@ def solve_pose(pose, theta2, model, q, valid, residual, measures, reason) -> Non
     B = -c2 * wy
     C = dsum - s2 * (wz - d1)
     rho = math.hypot(A, B)
-    degenerate = abs(c2) < SINGULARITY_TOL or rho < SINGULARITY_TOL * (L1 + L2)
-    ratio = C / rho if rho > 0.0 else nan
+    # cos θ2 ≈ 0: the equation degenerates whatever the target; another θ2 is the remedy.
+    # ρ ≈ 0 with cos θ2 ≠ 0: the wrist is on the joint-1 axis; no θ1 if C ≠ 0, any θ1 if
+    # C = 0 (a shoulder singularity of the arm itself, which no θ2 removes).
+    theta2_singular = abs(c2) < SINGULARITY_TOL
+    degenerate = theta2_singular or rho < SINGULARITY_TOL * (L1 + L2)
+    ratio = C / rho if rho > 0.0 else (0.0 if C == 0.0 else math.inf)
     if not abs(ratio) <= 1.0 + REACH_SLACK:
-        # With the equation degenerate the remedy is another θ2, so say singular.
-        _fill_reason(reason, REASON_SINGULAR if degenerate else REASON_OUT_OF_REACH)
+        _fill_reason(reason, REASON_SINGULAR if theta2_singular else REASON_OUT_OF_REACH)
         return
     ratio = _clip_unit(ratio)
     phi = _atan2(B, A)
@@ -425,11 +448,8 @@ def solve_pose(pose, theta2, model, q, valid, residual, measures, reason) -> Non
     if separation > _PI:
         separation = _TWO_PI - separation
 
-    # The residual check is a real FK of the joints as stored in q, from the DH table,
-    # sharing nothing with the IK's vectors. It is evaluated as
-    # (T_10·A1·A2)·A3·A4·A5·(A6·A7), each bracket once for the branches that hold the very
-    # same joint values (2 shoulder prefixes, 4 wrist suffixes): memoised, not derived.
-    base = _base_frame(model)
+    # Pass 1: the closed form for all branches. valid[b] is used as "q[b] computed" until
+    # pass 2 decides; reason[b] is already SINGULAR where a measure is below the tolerance.
     for i1 in range(2):
         theta1 = _wrap(phi + gamma) if i1 == 0 else _wrap(phi - gamma)
         s1, c1 = _sincos(theta1)
@@ -461,7 +481,6 @@ def solve_pose(pose, theta2, model, q, valid, residual, measures, reason) -> Non
         theta6_plus = _atan2(n_dot_a, vnorm)
         theta7_plus = _atan2(xx * z6x + xy * z6y + xz * z6z, xx * ux + xy * uy + xz * uz)
         wrist_plus = _atan2(z6x * mx + z6y * my + z6z * mz, z6x * zx + z6y * zy)
-        prefix = _dh_step(_dh_step(base, theta1, model, 0), theta2, model, 1)
         for iw in range(2):
             base_b = 4 * i1 + 2 * iw
             if iw == 0:
@@ -490,47 +509,111 @@ def solve_pose(pose, theta2, model, q, valid, residual, measures, reason) -> Non
             theta4_plus = _atan2(s4_plus, c4)
             elbow = _atan2(r2, r1)
             beta_plus = _atan2(L2 * s4_plus, L1 + L2 * c4)  # odd in s4: −β for −θ4
-            wrist = _dh_step(_dh_step(_IDENTITY, theta6, model, 5), theta7, model, 6)
+            singular = (
+                degenerate
+                or separation < SINGULARITY_TOL
+                or vnorm < SINGULARITY_TOL
+                or s4_plus < SINGULARITY_TOL
+            )
             for ie in range(2):
                 b = base_b + ie
                 sign = 1.0 if ie == 0 else -1.0
                 theta4 = sign * theta4_plus
-                s4 = sign * s4_plus
                 theta3 = _wrap(elbow - sign * beta_plus)
-                theta5 = _wrap(wrist_angle - theta3 - theta4)
                 q[b, 0] = theta1
                 q[b, 1] = theta2
                 q[b, 2] = theta3
                 q[b, 3] = theta4
-                q[b, 4] = theta5
+                q[b, 4] = _wrap(wrist_angle - theta3 - theta4)
                 q[b, 5] = theta6
                 q[b, 6] = theta7
-                measures[b, MEASURE_SIN_THETA4] = s4
-                f = _dh_step(prefix, theta3, model, 2)
-                f = _dh_step(f, theta4, model, 3)
-                f = _dh_step(f, theta5, model, 4)
+                measures[b, MEASURE_SIN_THETA4] = sign * s4_plus
+                valid[b] = True  # computed; pass 2 decides
+                if singular:
+                    reason[b] = REASON_SINGULAR
+
+    # Pass 2: the residual check, a real FK of the joints as stored in q, from the DH
+    # table, sharing nothing with pass 1. sin/cos of every q + offset come from one
+    # vectorised loop; the chain is evaluated as (T_10·A1·A2)·A3·A4·A5·(A6·A7), each
+    # bracket once for the branches that hold the very same joint values (2 shoulder
+    # prefixes, 4 wrist suffixes): memoised, not derived.
+    trig = scratch  # rows: angles, sines, cosines
+    for b in range(BRANCH_COUNT):
+        for j in range(JOINT_COUNT):
+            t = q[b, j] + model[MODEL_DH + MODEL_DH_WIDTH * j]
+            # Uncomputed (NaN) rows get a harmless 0; |θ2| ≤ THETA2_MAX keeps the rest
+            # inside _sincos_array's range.
+            trig[0, JOINT_COUNT * b + j] = t if abs(t) <= _SINCOS_MAX else 0.0
+    _sincos_array(trig[0], trig[1], trig[2])
+    sines = trig[1]
+    cosines = trig[2]
+    base = _base_frame(model)
+    for i1 in range(2):
+        lead = -1  # a computed branch of this shoulder root: all of them share θ1, θ2
+        for b in range(4 * i1 + 3, 4 * i1 - 1, -1):
+            if valid[b]:
+                lead = b
+        if lead < 0:
+            continue
+        prefix = base
+        for j in range(2):
+            k = JOINT_COUNT * lead + j
+            prefix = _dh_step(prefix, sines[k], cosines[k], model, j)
+        for iw in range(2):
+            base_b = 4 * i1 + 2 * iw
+            if not (valid[base_b] or valid[base_b + 1]):
+                continue
+            wrist = _IDENTITY
+            for j in range(5, 7):
+                k = JOINT_COUNT * base_b + j
+                wrist = _dh_step(wrist, sines[k], cosines[k], model, j)
+            for b in range(base_b, base_b + 2):
+                if not valid[b]:
+                    continue
+                f = prefix
+                for j in range(2, 5):
+                    k = JOINT_COUNT * b + j
+                    f = _dh_step(f, sines[k], cosines[k], model, j)
                 position, rotation = _frame_residual(_compose(f, wrist), pose)
                 residual[b, 0] = position
                 residual[b, 1] = rotation
-                finite = math.isfinite(position) and math.isfinite(rotation)
+                # q·0 is NaN for a NaN or inf entry: one sum tests all without branches
+                # (the residual alone would not: pass 2 fed uncomputable angles as 0).
+                poison = position * 0.0 + rotation * 0.0
                 for j in range(JOINT_COUNT):
-                    finite = finite and math.isfinite(q[b, j])
-                singular = (
-                    degenerate
-                    or separation < SINGULARITY_TOL
-                    or vnorm < SINGULARITY_TOL
-                    or abs(s4) < SINGULARITY_TOL
-                )
-                if singular:
-                    reason[b] = REASON_SINGULAR
+                    poison += q[b, j] * 0.0
+                finite = poison == 0.0
+                if reason[b] == REASON_SINGULAR:
+                    valid[b] = False
                 elif not finite or not (position <= POSITION_TOL and rotation <= ORIENTATION_TOL):
                     reason[b] = REASON_RESIDUAL
-                else:
-                    valid[b] = True
+                    valid[b] = False
 
 
-@njit(cache=True, parallel=True)
+SCRATCH_SHAPE = (3, BRANCH_COUNT * JOINT_COUNT)
+CHUNK = 64  # poses per work item of the batched kernels: one scratch array each
+
+
+@njit(cache=True, parallel=True, fastmath=_FMA)
 def solve_poses(poses, theta2, model, q, valid, residual, measures, reason) -> None:
-    """`solve_pose` for each of N poses (N, 4, 4) with θ2 (N,); outputs gain a leading N."""
-    for i in prange(poses.shape[0]):
-        solve_pose(poses[i], theta2[i], model, q[i], valid[i], residual[i], measures[i], reason[i])
+    """`solve_pose` for each of N poses (N, 4, 4) with θ2 (N,), in parallel threads."""
+    count = poses.shape[0]
+    for chunk in prange((count + CHUNK - 1) // CHUNK):
+        scratch = np.empty(SCRATCH_SHAPE)
+        for i in range(chunk * CHUNK, min(count, (chunk + 1) * CHUNK)):
+            solve_pose(
+                poses[i], theta2[i], model, q[i], valid[i], residual[i], measures[i], reason[i],
+                scratch,
+            )  # fmt: skip
+
+
+@njit(cache=True, fastmath=_FMA)
+def solve_poses_serial(poses, theta2, model, q, valid, residual, measures, reason) -> None:
+    """`solve_poses` in the calling thread: for small N, where starting threads costs more
+    than it saves (and on a loaded machine can cost milliseconds)."""
+    scratch = np.empty(SCRATCH_SHAPE)
+    for i in range(poses.shape[0]):
+        solve_pose(
+            poses[i], theta2[i], model, q[i], valid[i], residual[i], measures[i], reason[i],
+            scratch,
+        )  # fmt: skip

@@ -39,12 +39,14 @@ def pose_matrix(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     return pose
 
 
-def pose_from_xyz_rpy(x: float, y: float, z: float, roll: float, pitch: float, yaw: float) -> np.ndarray:
+def pose_from_xyz_rpy(
+    x: float, y: float, z: float, roll: float, pitch: float, yaw: float
+) -> np.ndarray:
     return pose_matrix(np.array([x, y, z]), rpy_to_matrix(roll, pitch, yaw))
 
 
 def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Position error |p_a − p_b| (m) and rotation angle of R_aᵀR_b (rad), batched over (..., 4, 4)."""
+    """Position error |p_a − p_b| (m) and rotation angle of R_aᵀR_b (rad), over (..., 4, 4)."""
     position = np.linalg.norm(a[..., :3, 3] - b[..., :3, 3], axis=-1)
     relative = np.swapaxes(a[..., :3, :3], -1, -2) @ b[..., :3, :3]
     trace = np.trace(relative, axis1=-2, axis2=-1)

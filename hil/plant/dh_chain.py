@@ -16,12 +16,16 @@ import numpy as np
 
 def _rot_z(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+        [[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 def _rot_x(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0, 0.0], [0.0, c, -s, 0.0], [0.0, s, c, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+        [[1.0, 0.0, 0.0, 0.0], [0.0, c, -s, 0.0], [0.0, s, c, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
 
 
 def _translate(x: float, y: float, z: float) -> np.ndarray:
@@ -47,10 +51,15 @@ class DHChain:
         self.rows = tuple(rows)
         self.base = np.eye(4) if base is None else np.array(base, dtype=float)
         # The constant part of each link (everything after the joint rotation).
-        self._fixed = [_translate(0.0, 0.0, r.d) @ _translate(r.a, 0.0, 0.0) @ _rot_x(r.alpha) for r in self.rows]
+        self._fixed = [
+            _translate(0.0, 0.0, r.d) @ _translate(r.a, 0.0, 0.0) @ _rot_x(r.alpha)
+            for r in self.rows
+        ]
 
     @classmethod
-    def from_table(cls, table: np.ndarray, base_offset: Sequence[float] = (0.0, 0.0, 0.0)) -> DHChain:
+    def from_table(
+        cls, table: np.ndarray, base_offset: Sequence[float] = (0.0, 0.0, 0.0)
+    ) -> DHChain:
         """Build from an (n, 4) table of (offset, d, a, alpha) rows and a base translation."""
         rows = [DHRow(float(o), float(d), float(a), float(al)) for o, d, a, al in np.asarray(table)]
         return cls(rows, _translate(*base_offset))

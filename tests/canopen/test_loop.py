@@ -141,7 +141,9 @@ def test_realtime_dispatches_external_frames_promptly(
         t0 = time.perf_counter()
         ext.send(_frame(0x601, b"\x40\x00\x10\x00"))
         assert got.wait(2.0)
-        assert time.perf_counter() - t0 < 0.4  # well under the 0.5 s idle wait: woken by the frame, not by a poll
+        assert (
+            time.perf_counter() - t0 < 0.4
+        )  # well under the 0.5 s idle wait: woken by the frame, not by a poll
     finally:
         loop.stop()
         ext.shutdown()
