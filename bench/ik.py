@@ -166,7 +166,7 @@ def _generating_found(q_branches: np.ndarray, valid: np.ndarray, q: np.ndarray) 
     return np.any(valid & (distance <= GENERATING_TOL), axis=-1)
 
 
-def main(argv: Sequence[str] | None = None) -> None:
+def main(argv: Sequence[str] | None = None) -> int:
     """Measure and print the table (`python -m bench ik [--seed S]`)."""
     parser = argparse.ArgumentParser(prog="python -m bench ik", description=__doc__.split("\n")[0])
     parser.add_argument("--seed", type=int, default=SEED, help=f"RNG seed (default {SEED})")
@@ -303,7 +303,26 @@ def main(argv: Sequence[str] | None = None) -> None:
         f"{DLS_MAX_ITERATIONS} iterations (DLS). gen.branch: the generating q recovered "
         f"within {GENERATING_TOL:g} rad."
     )
+    return _verdicts(rows)
+
+
+def _verdicts(rows: list[Row]) -> int:
+    """The issue's targets beside the measured figures; non-zero when one is missed."""
+    by_method = {(row.method, row.n): row for row in rows}
+    scalar = by_method[("analytic solve_ik_arrays (8 branches)", 1)].us_best or float("inf")
+    batched = by_method[("analytic solve_ik_batch (threads)", 100_000)].per_second or 0.0
+    round_trip = by_method[("analytic round trip, numpy FK check", ROUND_TRIP_POSES)]
+    checks = [
+        ("scalar IK, all 8 branches", f"{scalar:.2f} µs/solve", "≤ 10 µs", scalar <= 10.0),
+        ("batched IK at N = 1e5", f"{batched:,.0f} poses/s", "≥ 1,000,000", batched >= 1e6),
+        ("round-trip error over 1e5 poses", f"{round_trip.position_error:.1e} m", "≤ 1e-9 m",
+         (round_trip.position_error or 0.0) <= 1e-9),
+    ]  # fmt: skip
+    print("\ntargets")
+    for name, value, target, ok in checks:
+        print(f"  {name:<34} {value:>20}  {target:<12} {'PASS' if ok else 'FAIL'}")
+    return 0 if all(ok for *_, ok in checks) else 1
 
 
 if __name__ == "__main__":
-    main([])
+    raise SystemExit(main([]))
