@@ -262,14 +262,15 @@ def sdo_rows(bridge: LoopbackBridge, p: Profile) -> list[Row]:
     return rows
 
 
-def sync_row(p: Profile) -> Row:
-    ours, naive = timebase.measure_realtime(p.sync_cycles, 10_000)
+def sync_row(p: Profile, rt_priority: int | None = None) -> Row:
+    ours, naive, policy = timebase.measure_realtime_under(rt_priority, p.sync_cycles, 10_000)
     ok = ours.period.p99 <= TARGET_SYNC_P99_MS and ours.received == p.sync_cycles
     return Row(
         "real-time SYNC at 10 ms: |period error|",
         f"p50 {ours.period.p50:.3f} p99 {ours.period.p99:.3f} max {ours.period.max:.2f} ms, "
         f"drift {ours.drift_ms:+.2f} ms",
-        f"send; sleep(period): p99 {naive.period.p99:.3f} ms, drift {naive.drift_ms:+.1f} ms",
+        f"send; sleep(period): p99 {naive.period.p99:.3f} ms, drift {naive.drift_ms:+.1f} ms"
+        f" ({policy})",
         f"p99 ≤ {TARGET_SYNC_P99_MS:g} ms over 10,000 cycles"
         + (f" (quick: {p.sync_cycles:,})" if p.sync_cycles < 10_000 else ""),
         ok,
@@ -316,6 +317,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench core", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="short versions (~30 s)")
+    parser.add_argument(
+        "--rt-priority", type=int, default=None, metavar="N",
+        help="the real-time SYNC row under SCHED_FIFO N (Linux, root or CAP_SYS_NICE), as a "
+        "bench host would run a real-time session",
+    )
     args = parser.parse_args(argv)
     p = QUICK if args.quick else FULL
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
@@ -326,7 +332,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with LoopbackBridge() as bridge:
         rows += bridge_rows(bridge, p)
         rows += sdo_rows(bridge, p)
-    rows.append(sync_row(p))
+    rows.append(sync_row(p, args.rt_priority))
     rows.append(lockstep_row(p))
     _print_table(rows, p)
     failed = [r.measurement for r in rows if r.verdict is False]

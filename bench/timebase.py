@@ -196,6 +196,33 @@ class LockstepFigures:
         return self.cycles / self.wall_s if self.wall_s else float("inf")
 
 
+def measure_realtime_under(
+    rt_priority: int | None, cycles: int, period_us: int = 10_000
+) -> tuple[RealtimeFigures, RealtimeFigures, str]:
+    """`measure_realtime`, optionally with every thread under SCHED_FIFO; says which policy ran."""
+    if rt_priority is None:
+        return (*measure_realtime(cycles, period_us), "normal scheduling")
+    # Threads inherit the policy: set it on a helper thread that starts the others.
+    box: list[tuple[RealtimeFigures, RealtimeFigures]] = []
+    granted: list[bool] = []
+
+    def run() -> None:
+        granted.append(set_realtime_priority(rt_priority))
+        box.append(measure_realtime(cycles, period_us))
+
+    runner = threading.Thread(target=run, name="timebase-rt")
+    runner.start()
+    runner.join()
+    if not box:
+        raise RuntimeError("real-time measurement failed (see the log)")
+    policy = (
+        f"SCHED_FIFO {rt_priority} for all threads of the measurement"
+        if granted[0]
+        else f"normal scheduling (SCHED_FIFO {rt_priority} refused)"
+    )
+    return (*box[0], policy)
+
+
 def measure_lockstep(
     factory: ResponderFactory,
     *,
@@ -351,26 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"(~{args.cycles * period_us / 1e6:.0f} s), receive times at a 2nd virtual bus "
             "instance in another thread; both sources run at the same time"
         )
-        policy = "normal scheduling"
-        if args.rt_priority is not None:
-            # Threads inherit the policy: set it on a helper thread that starts the others.
-            box: list[tuple[RealtimeFigures, RealtimeFigures]] = []
-            granted: list[bool] = []
-
-            def run() -> None:
-                granted.append(set_realtime_priority(args.rt_priority))
-                box.append(measure_realtime(args.cycles, period_us))
-
-            runner = threading.Thread(target=run, name="timebase-rt")
-            runner.start()
-            runner.join()
-            if not box:
-                raise RuntimeError("real-time measurement failed (see the log)")
-            ours, naive = box[0]
-            if granted[0]:
-                policy = f"SCHED_FIFO {args.rt_priority} for all threads of the measurement"
-        else:
-            ours, naive = measure_realtime(args.cycles, period_us)
+        ours, naive, policy = measure_realtime_under(args.rt_priority, args.cycles, period_us)
         print(f"    ({policy})")
         print(f"    {'':34} {'|period error| ms':>26}   {'|phase error| ms':>26}   drift")
         print(
