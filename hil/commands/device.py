@@ -20,7 +20,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
 from typing import IO, Any, TextIO
@@ -54,6 +54,10 @@ HEARTBEAT_INDEX = 0x1017
 _WAKE_S = 0.2  # how often the main thread looks at the stop flag
 
 
+Builder = Callable[..., tuple[EmulatedNode, list[EmulatedNode]]]
+"""A kind's ``build(args, od, node_id, hub, loop, name) -> (node, companions)``."""
+
+
 class UsageError(Exception):
     """Bad input: printed as one line, exit code 2."""
 
@@ -81,6 +85,11 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         help="append every frame, decoded, to FILE")
     parser.add_argument("-v", "--verbose", action="store_true",
                         help="print every frame, decoded, on stdout")
+    for name, kind in sorted(DEVICE_KINDS.items()):
+        if kind.options:
+            group = parser.add_argument_group(f"options of kind {name}")
+            for option in kind.options:
+                group.add_argument(*option.flags, **dict(option.kwargs))
     add_bus_arguments(parser)
     parser.set_defaults(func=run)
     return parser
@@ -98,7 +107,7 @@ def run(
     """
     out = sys.stdout if out is None else out
     try:
-        node_cls, od, eds = _prepare(args)
+        node_cls, builder, od, eds = _prepare(args)
         config = config_from_args(args)
         log_file = _open_log(args.log)
     except (UsageError, BusConfigError) as exc:
@@ -111,7 +120,7 @@ def run(
         except BusOpenError as exc:
             return _error(str(exc), EXIT_FAILED)
         try:
-            return _serve(args, node_cls, od, eds, config, bus, stop, out, log_file)
+            return _serve(args, node_cls, builder, od, eds, config, bus, stop, out, log_file)
         finally:
             close_bus(bus)
     except KeyboardInterrupt:  # during start-up or shut-down; everything is closed by now
@@ -124,7 +133,9 @@ def run(
 # -- input checks -------------------------------------------------------------------------------
 
 
-def _prepare(args: argparse.Namespace) -> tuple[type[EmulatedNode], ObjectDictionary, Path]:
+def _prepare(
+    args: argparse.Namespace,
+) -> tuple[type[EmulatedNode], Builder | None, ObjectDictionary, Path]:
     """Kind, node id, heartbeat and EDS checked; the dictionary parsed for this node id."""
     try:
         kind = device_kind(args.kind)
@@ -144,6 +155,7 @@ def _prepare(args: argparse.Namespace) -> tuple[type[EmulatedNode], ObjectDictio
         raise UsageError(f"{what}: {problem}; expected a CiA 306 EDS file")
     try:
         node_cls = kind.load_class()
+        builder = kind.load_builder()
     except (ImportError, AttributeError, TypeError) as exc:
         raise UsageError(f"device kind {args.kind!r}: cannot load {kind.target}: {exc}") from None
     with _held_warnings("canopen") as warnings:
@@ -162,7 +174,7 @@ def _prepare(args: argparse.Namespace) -> tuple[type[EmulatedNode], ObjectDictio
         if HEARTBEAT_INDEX not in od:
             raise UsageError(f"--heartbeat: {what} has no object 0x1017 (producer heartbeat)")
         od[HEARTBEAT_INDEX].default = args.heartbeat
-    return node_cls, od, eds
+    return node_cls, builder, od, eds
 
 
 class _Collector(logging.Handler):
@@ -212,6 +224,7 @@ def _error(message: str, code: int) -> int:
 def _serve(
     args: argparse.Namespace,
     node_cls: type[EmulatedNode],
+    builder: Builder | None,
     od: ObjectDictionary,
     eds: Path,
     config: BusConfig,
@@ -223,8 +236,13 @@ def _serve(
     loop = EmulationLoop()
     try:
         hub = loop.add_hub("bus", bus)
+        name = f"{args.kind}{args.node_id}"
+        companions: list[EmulatedNode] = []
         try:
-            node = node_cls(od, args.node_id, hub, loop.clock, name=f"{args.kind}{args.node_id}")
+            if builder is None:
+                node = node_cls(od, args.node_id, hub, loop.clock, name=name)
+            else:
+                node, companions = builder(args, od, args.node_id, hub, loop, name)
         except (ValueError, KeyError, TypeError) as exc:
             return _error(f"cannot build a {args.kind!r} node from {eds}: {_one_line(exc)}",
                           EXIT_USAGE)
@@ -249,6 +267,8 @@ def _serve(
         t0 = time.monotonic()
         try:
             loop.start_realtime()
+            for companion in companions:  # e.g. a Maestro's drives, before the Maestro
+                loop.call(companion.power_on)
             loop.call(node.power_on)
             print(f"{PROG}: {args.kind} node {args.node_id} on {config}, EDS {eds}, {beat}; "
                   "real time; Ctrl-C to stop", file=out, flush=True)
