@@ -1,0 +1,63 @@
+# The paper's bench docking run (Dong et al. 2014, Fig. 8; SPEC §4), as plant parameters.
+# Format and derivations: docs/plant.md. Units: SI (m, N, N/m, N·s/m, kg via weight/g),
+# angles in degrees where the key ends in _deg, times in integer µs where it ends in _us.
+name: fig8_bench
+source: >
+  SPEC §4 Fig. 8 set-up: start 200 mm above the adapter, cable pulls the effector down at
+  4 mm/s, adapter weight 1200 N, comm delay ~2 s, sample period 50 ms, Z admittance
+  M 0.5 N·s²/mm, B 80 N·s/mm, K 0. Stiffnesses chosen to reproduce the SPEC linear model
+  (docs/plant.md): seat 10 N/mm from the post-seat swing k_seat·v·delay = 80 N; cable
+  20 N/mm from the bench's reported peak (340 N over the 320 N plateau fixes k·delay/B ≈ 0.5)
+  — the plateau B·v and the swing do not depend on it.
+docking:
+  # Seat-face centre 200 mm below the effector tip of the start pose below (tip = tool
+  # origin + 0.5 m along tool z); adapter axis n = base +z (upright), x = tool x.
+  adapter_position: [-0.754, 6.409872782744, -0.7]
+  adapter_rpy_deg: [0.0, 0.0, 180.0]
+  adapter_weight: 1200.0
+  gravity: 9.81
+  adapter_damping: 0.0
+  effector_length: 0.5
+  sensor_axes: tool               # or flipped (docs/plant.md "Frames and signs")
+  sensor_roll_deg: 0.0
+  capture_radius: 0.05
+  capture_axial: 0.3
+  capture_angle_deg: 5.0
+  cable_stiffness: 20000.0         # 20 N/mm: the bench's fast rise and ~340 N peak
+  cable_damping: 0.0
+  cable_initial_length: null      # taut at capture: the force starts at 0 and rises k·v·t
+  tighten_speed: 0.004
+  reel_delay_us: 0
+  reel_depth: 0.1
+  reel_min_length: 0.0
+  seat_stiffness: 10000.0
+  seat_damping: 0.0
+  latch_depth: 0.0
+  latch_lateral_tolerance: 0.01
+  latch_angle_tolerance_deg: 2.0
+  release_cable_on_latch: true
+  lateral_stiffness: 10000.0
+  lateral_damping: 500.0
+  tilt_stiffness: 5000.0
+  tilt_damping: 200.0
+  roll_stiffness: 2000.0
+  roll_damping: 100.0
+  substep_us: 0                   # automatic: 5000 µs here (docs/plant.md)
+run:
+  # The arm's start pose (rad = deg·π/180), elbow bent 60° in the vertical boom plane,
+  # tool z pointing down; with the default sra7 arm the tool origin is at
+  # (-0.754, 6.409872782744, 0.0) m.
+  start_joint_angles_deg: [0.0, 0.0, 30.0, -60.0, 30.0, 0.0, 0.0]
+  start_height: 0.2               # m, effector tip above the seat face
+  sync_period_us: 50000
+  comm_delay_s: 2.0               # lives in the Maestro queue (drives/maestro_queue.py), not here
+  admittance:                     # paper units N, mm, s (SPEC §3)
+    z: {mass: 0.5, damping: 80.0, stiffness: 0.0}
+    other: {mass: 0.1, damping: 80.0, stiffness: 1000.0}
+  expected:                       # SPEC §4 linear-model predictions (+ the bench's peak)
+    peak_N: 340.0
+    plateau_N: 320.0
+    post_seat_swing_N: 80.0
+    settle_s: 15.0
+    stable_seat_stiffness_below_N_per_mm: 63.0
+    diverges_at_seat_stiffness_N_per_mm: 70.0
