@@ -18,7 +18,7 @@ def _available() -> list[str]:
 
 # What `python -m bench` (and `tox -e bench`) runs with no NAME: every issue's headline table.
 # `core` contains the bridge and time-base measurements.
-HEADLINE = ("ik", "core", "fuzz", "drive_step")
+HEADLINE = ("ik", "core", "fuzz", "drive_step", "arm")
 
 
 def _run_all() -> int:

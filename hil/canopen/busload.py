@@ -209,6 +209,11 @@ def max_frames_per_second(bitrate: int, data_bytes: int = 8, *, worst_case: bool
     return bitrate / bits
 
 
+# Windows are (end − window, end]. Timestamps are floats of bench seconds, so a frame exactly
+# one window earlier can land inside by rounding; 1 ns is far below any frame's duration.
+_BOUNDARY_S = 1e-9
+
+
 @dataclass(frozen=True)
 class BusLoad:
     """Frames and bits seen in a time window, and what share of the bus they took."""
@@ -303,7 +308,7 @@ class BusLoadMeter:
         if end is None:
             return BusLoad(window_s, 0, 0, self.bitrate)
         frames = bits = 0
-        start = end - window_s
+        start = end - window_s + _BOUNDARY_S
         in_order = self._in_order
         for t, b in zip(reversed(self._times), reversed(self._bits), strict=True):
             if t > end:
@@ -330,7 +335,7 @@ class BusLoadMeter:
         for b in bits:
             prefix.append(prefix[-1] + b)
         for j, t in enumerate(times):
-            i = bisect.bisect_right(times, t - window_s, 0, j + 1)
+            i = bisect.bisect_right(times, t - window_s + _BOUNDARY_S, 0, j + 1)
             total = prefix[j + 1] - prefix[i]
             if total > best.bits:
                 best = BusLoad(window_s, j + 1 - i, total, self.bitrate)

@@ -308,3 +308,13 @@ def test_meter_rejects_bad_arguments() -> None:
         BusLoadMeter(1000).load(0)
     assert BusLoadMeter(1000).load(1.0).frames == 0
     assert BusLoadMeter(1000).summary().load == 0.0
+
+
+def test_periodic_frames_exactly_one_window_apart_count_once() -> None:
+    """Windows are (end − w, end]: a frame one period earlier is outside despite float rounding."""
+    meter = BusLoadMeter(1_000_000)
+    frame = can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False)
+    for k in range(10):
+        meter.add(frame, k * 0.05)  # 0.15 - 0.05 < 0.1 in floats: the trap
+    assert meter.peak(0.05).frames == 1
+    assert meter.load(0.05).frames == 1

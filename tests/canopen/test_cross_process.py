@@ -14,25 +14,23 @@ recorder. An SDO upload is therefore the barrier after a SYNC or an NMT command.
 
 from __future__ import annotations
 
-import io
 import itertools
-import signal
 import statistics
 import struct
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import can
 import canopen
 import pytest
-from node_rig import EDS, unique_channel, wait_emcy, wait_for
+from device_process import ProcessDevice as _ProcessDevice
+from device_process import Recorder, wait_banner
+from device_process import ThreadDevice as _ThreadDevice
+from node_rig import EDS, wait_emcy, wait_for
 
-from hil.canopen.bridge import LoopbackBridge
 from hil.cli import build_parser
 from hil.commands import device as device_command
 
@@ -43,7 +41,6 @@ HEARTBEAT_MS = 50
 HB, SDO_TX, EMCY = 0x700 + NODE_ID, 0x580 + NODE_ID, 0x80 + NODE_ID
 TPDO1, TPDO2, TPDO3 = 0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID
 MODES = ["in-process", "bridge"]
-START_TIMEOUT_S = 20.0
 
 
 def device_argv(channel_args: list[str], *extra: str) -> list[str]:
@@ -51,134 +48,21 @@ def device_argv(channel_args: list[str], *extra: str) -> list[str]:
             *channel_args, *extra]
 
 
-# -- the device under test, two ways -----------------------------------------------------------
+# -- the device under test, two ways (tests/device_process.py) -----------------------------------
 
 
-class _Lines(io.TextIOBase):
-    """A text stream collecting whole lines (the in-process device's stdout)."""
-
-    def __init__(self) -> None:
-        self.lines: list[str] = []
-        self._part = ""
-        self._lock = threading.Lock()
-
-    def writable(self) -> bool:
-        return True
-
-    def write(self, text: str) -> int:
-        with self._lock:
-            *done, self._part = (self._part + text).split("\n")
-            self.lines.extend(done)
-        return len(text)
-
-
-class ThreadDevice:
-    """`device.run(args)` in a thread, on a fresh virtual channel."""
+class ThreadDevice(_ThreadDevice):
+    """The generic node by `device.run(args)` in a thread, on a fresh virtual channel."""
 
     def __init__(self, *extra: str) -> None:
-        self.channel = unique_channel("xproc")
-        self.bus_kwargs: dict[str, Any] = {"interface": "virtual", "channel": self.channel}
-        self._argv = device_argv(["-i", "virtual", "-c", self.channel], *extra)
-        self.stop_event = threading.Event()
-        self.out = _Lines()
-        self.rc: int | None = None
-        self._thread: threading.Thread | None = None
-
-    def start(self) -> None:
-        args = build_parser().parse_args(self._argv)
-
-        def body() -> None:
-            self.rc = device_command.run(args, stop=self.stop_event, out=self.out)
-
-        self._thread = threading.Thread(target=body, name="hil-device-under-test")
-        self._thread.start()
-
-    @property
-    def lines(self) -> list[str]:
-        return list(self.out.lines)
-
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    def stop(self, how: str = "stop") -> int | None:
-        """Set the stop event (the thread's Ctrl-C, whatever ``how`` says); its exit code."""
-        self.stop_event.set()
-        if self._thread is not None:
-            self._thread.join(10)
-            assert not self._thread.is_alive(), "device thread did not stop"
-        return self.rc
-
-    def diagnostics(self) -> str:
-        return "device output:\n" + "\n".join(self.lines)
-
-    def close(self) -> None:
-        self.stop()
+        super().__init__(device_argv([], *extra))
 
 
-class ProcessDevice:
-    """`python -m hil.cli device ...` in a subprocess, on a LoopbackBridge of this test."""
+class ProcessDevice(_ProcessDevice):
+    """The generic node by `python -m hil.cli device ...` on a LoopbackBridge of this test."""
 
     def __init__(self, *extra: str) -> None:
-        self.bridge = LoopbackBridge().start()
-        self.bus_kwargs = {"interface": "remote", "channel": self.bridge.url}
-        self._argv = device_argv(["-i", "remote", "-c", self.bridge.url], *extra)
-        # Closed in close(); a file, not a pipe, so a chatty device can never block on it.
-        self._stderr = tempfile.TemporaryFile(mode="w+", encoding="utf-8")  # noqa: SIM115
-        self._lines: list[str] = []
-        self.proc: subprocess.Popen[str] | None = None
-        self._reader: threading.Thread | None = None
-
-    def start(self) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hil.cli", *self._argv],
-            stdout=subprocess.PIPE, stderr=self._stderr, text=True,
-        )
-        self._reader = threading.Thread(target=self._read, name="hil-device-stdout")
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc is not None and self.proc.stdout is not None
-        for line in self.proc.stdout:  # ends at EOF, i.e. when the process has exited
-            self._lines.append(line.rstrip("\n"))
-
-    @property
-    def lines(self) -> list[str]:
-        return list(self._lines)
-
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def stop(self, how: str = "SIGTERM") -> int | None:
-        """Send SIGTERM or SIGINT, wait; kill only if it does not end (then fail)."""
-        if self.proc is None:
-            return None
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT if how == "SIGINT" else signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-                raise AssertionError(f"hil device ignored {how}; killed") from None
-        if self._reader is not None:
-            self._reader.join(5)
-        return self.proc.returncode
-
-    def diagnostics(self) -> str:
-        self._stderr.seek(0)
-        rc = None if self.proc is None else self.proc.poll()
-        return (f"hil device (exit {rc}) stdout:\n" + "\n".join(self.lines)
-                + "\nstderr:\n" + self._stderr.read())
-
-    def close(self) -> None:
-        try:
-            self.stop()
-        finally:
-            if self.proc is not None and self.proc.poll() is None:
-                self.proc.kill()
-                self.proc.wait()
-            self.bridge.stop()
-            self._stderr.close()
+        super().__init__(device_argv([], *extra))
 
 
 Device = ThreadDevice | ProcessDevice
@@ -188,39 +72,7 @@ def make_device(mode: str, *extra: str) -> Device:
     return ThreadDevice(*extra) if mode == "in-process" else ProcessDevice(*extra)
 
 
-def wait_banner(device: Device) -> str:
-    """The device's banner line (it is printed once the node has booted)."""
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while time.monotonic() < deadline:
-        banner = [ln for ln in device.lines if ln.startswith("hil device:")]
-        if banner:
-            return banner[0]
-        if not device.running():
-            break
-        time.sleep(0.02)
-    raise AssertionError("hil device did not start\n" + device.diagnostics())
-
-
 # -- the master ----------------------------------------------------------------------------------
-
-
-class Recorder(can.Listener):
-    """Every frame the master receives, in order."""
-
-    def __init__(self) -> None:
-        self.frames: list[can.Message] = []
-        self._lock = threading.Lock()
-
-    def on_message_received(self, msg: can.Message) -> None:
-        with self._lock:
-            self.frames.append(msg)
-
-    def __len__(self) -> int:
-        return len(self.frames)
-
-    def on(self, cob_id: int, since: int = 0) -> list[can.Message]:
-        with self._lock:
-            return [m for m in self.frames[since:] if m.arbitration_id == cob_id]
 
 
 class Rig:
