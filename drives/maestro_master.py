@@ -212,7 +212,6 @@ class DriveBusListener(Protocol):
 
     def drive_config(self, axis: int) -> DriveConfig:
         """Mode and IP sub-mode the drive of ``axis`` should get now (reconfiguration)."""
-        ...
 
 
 @dataclass(slots=True)

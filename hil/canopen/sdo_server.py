@@ -94,11 +94,9 @@ class ObjectAccess(Protocol):
 
     def read(self, index: int, sub: int) -> bytes:
         """Bytes of (index, sub) for an upload; raise `SdoAbort` to refuse."""
-        ...
 
     def write(self, index: int, sub: int, data: bytes) -> None:
         """Store a downloaded value; raise `SdoAbort` to refuse (then nothing changes)."""
-        ...
 
 
 @runtime_checkable
@@ -107,7 +105,6 @@ class SizedObjectAccess(ObjectAccess, Protocol):
 
     def size_of(self, index: int, sub: int) -> int | None:
         """Size in bytes of a fixed-size entry; None if variable-length or unknown."""
-        ...
 
 
 class SdoClock(Protocol):
