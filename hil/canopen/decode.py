@@ -301,6 +301,31 @@ def _sdo_abort(fields: dict[str, Any], data: bytes) -> str:
     return f"abort 0x{index:04X}:{sub:02X} 0x{code:08X} {name}"
 
 
+def _block_initiate(
+    fields: dict[str, Any], data: bytes, command: str, label: str
+) -> tuple[str, dict[str, Any]]:
+    """A block initiate (download request or upload response): address, CRC and size flags."""
+    b0 = data[0]
+    index, sub = _mux(data)
+    crc, size_set = bool(b0 & 0x04), bool(b0 & 0x02)
+    fields.update(command=command, index=index, sub=sub, crc=crc, size_indicated=size_set)
+    text = label.format(mux=f"0x{index:04X}:{sub:02X}")
+    if size_set:
+        fields["size"] = _u32(data, 4)
+        text += f", {fields['size']} B"
+    return text + (", CRC" if crc else ""), fields
+
+
+def _block_end(
+    fields: dict[str, Any], data: bytes, command: str, label: str
+) -> tuple[str, dict[str, Any]]:
+    """A block end request (either direction): unused bytes of the last segment and the CRC."""
+    unused = (data[0] >> 2) & 0x07
+    crc_value = data[1] | (data[2] << 8)
+    fields.update(command=command, unused_bytes=unused, crc_value=crc_value)
+    return f"{label}, last segment {7 - unused} B, CRC 0x{crc_value:04X}", fields
+
+
 def _sdo_request(data: bytes) -> tuple[str, dict[str, Any]]:
     """Client → server (0x600 + node): by client command specifier."""
     b0 = data[0]
@@ -325,20 +350,9 @@ def _sdo_request(data: bytes) -> tuple[str, dict[str, Any]]:
         return _sdo_abort(fields, data), fields
     if ccs == 6:  # block download
         if b0 & 0x01 == 0:
-            index, sub = _mux(data)
-            crc, size_set = bool(b0 & 0x04), bool(b0 & 0x02)
-            fields.update(command="block download initiate request", index=index, sub=sub,
-                          crc=crc, size_indicated=size_set)
-            text = f"block download 0x{index:04X}:{sub:02X}"
-            if size_set:
-                fields["size"] = _u32(data, 4)
-                text += f", {fields['size']} B"
-            return text + (", CRC" if crc else ""), fields
-        unused = (b0 >> 2) & 0x07
-        crc_value = data[1] | (data[2] << 8)
-        fields.update(command="block download end request", unused_bytes=unused,
-                      crc_value=crc_value)
-        return f"block download end, last segment {7 - unused} B, CRC 0x{crc_value:04X}", fields
+            return _block_initiate(fields, data, "block download initiate request",
+                                   "block download {mux}")
+        return _block_end(fields, data, "block download end request", "block download end")
     if ccs == 5:  # block upload
         cs = b0 & 0x03
         if cs == 0:
@@ -398,20 +412,9 @@ def _sdo_response(data: bytes) -> tuple[str, dict[str, Any]]:
         return "block download end ok", fields
     if scs == 6:  # block upload
         if b0 & 0x01 == 0:
-            index, sub = _mux(data)
-            crc, size_set = bool(b0 & 0x04), bool(b0 & 0x02)
-            fields.update(command="block upload initiate response", index=index, sub=sub,
-                          crc=crc, size_indicated=size_set)
-            text = f"block upload 0x{index:04X}:{sub:02X} ok"
-            if size_set:
-                fields["size"] = _u32(data, 4)
-                text += f", {fields['size']} B"
-            return text + (", CRC" if crc else ""), fields
-        unused = (b0 >> 2) & 0x07
-        crc_value = data[1] | (data[2] << 8)
-        fields.update(command="block upload end request", unused_bytes=unused,
-                      crc_value=crc_value)
-        return f"block upload end, last segment {7 - unused} B, CRC 0x{crc_value:04X}", fields
+            return _block_initiate(fields, data, "block upload initiate response",
+                                   "block upload {mux} ok")
+        return _block_end(fields, data, "block upload end request", "block upload end")
     fields["command"] = f"unknown server command 0x{b0:02X}"
     return fields["command"], fields
 
