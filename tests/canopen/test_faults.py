@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import threading
 import uuid
-from collections.abc import Iterator
 
 import can
 import pytest
@@ -33,17 +32,8 @@ def _frame(cob_id: int, data: bytes = b"") -> can.Message:
 
 
 @pytest.fixture
-def loop() -> Iterator[EmulationLoop]:
-    before = set(threading.enumerate())
-    lp = EmulationLoop()
-    yield lp
-    lp.close()
-    assert not [t for t in threading.enumerate() if t not in before]
-
-
-@pytest.fixture
-def hub(loop: EmulationLoop) -> FrameHub:
-    bus = can.Bus(interface="virtual", channel=f"fault-test-{uuid.uuid4().hex}")
+def hub(loop: EmulationLoop, channel: str) -> FrameHub:
+    bus = can.Bus(interface="virtual", channel=channel)
     return loop.add_hub("host", bus, own_bus=True, reader=False)
 
 

@@ -22,21 +22,6 @@ def _frame(cob_id: int, data: bytes = b"", **kw: object) -> can.Message:
 
 
 @pytest.fixture
-def loop() -> Iterator[EmulationLoop]:
-    before = set(threading.enumerate())
-    lp = EmulationLoop()
-    yield lp
-    lp.close()
-    leaked = [t for t in threading.enumerate() if t not in before]
-    assert not leaked, leaked
-
-
-@pytest.fixture
-def channel() -> str:
-    return _channel()
-
-
-@pytest.fixture
 def hub(loop: EmulationLoop, channel: str) -> FrameHub:
     return loop.add_hub("test", can.Bus(interface="virtual", channel=channel), own_bus=True)
 

@@ -6,7 +6,6 @@ import logging
 import threading
 import time
 import uuid
-from collections.abc import Iterator
 
 import can
 import pytest
@@ -24,21 +23,6 @@ def _channel() -> str:
 
 def _frame(cob_id: int, data: bytes = b"") -> can.Message:
     return can.Message(arbitration_id=cob_id, data=data, is_extended_id=False)
-
-
-@pytest.fixture
-def loop() -> Iterator[EmulationLoop]:
-    before = set(threading.enumerate())
-    lp = EmulationLoop()
-    yield lp
-    lp.close()
-    leaked = [t for t in threading.enumerate() if t not in before]
-    assert not leaked, leaked
-
-
-@pytest.fixture
-def channel() -> str:
-    return _channel()
 
 
 @pytest.fixture

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import configparser
-import logging
 import math
 import struct
-import warnings
 from pathlib import Path
 
 import canopen
 import pytest
+from eds_check import import_od_strictly
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -44,11 +43,7 @@ def code_of(fn, *args) -> int:
 
 
 def test_eds_loads_without_warnings_or_log_output(caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.DEBUG, logger="canopen")
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        od = canopen.import_od(str(EDS), NODE_ID)
-    assert [r for r in caplog.records if r.name.startswith("canopen")] == []
+    od = import_od_strictly(EDS, NODE_ID, caplog)
     info = od.device_information
     assert info.nr_of_RXPDO == 4 and info.nr_of_TXPDO == 4
     assert info.allowed_baudrates == {r * 1000 for r in (10, 20, 50, 125, 250, 500, 800, 1000)}

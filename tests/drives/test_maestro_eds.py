@@ -22,8 +22,6 @@ here:
 from __future__ import annotations
 
 import configparser
-import logging
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +29,7 @@ from typing import Any
 import canopen
 import pytest
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
+from eds_check import import_od_strictly
 from maestro_rig import ManualMaestroRig
 
 from drives.maestro import AXES, AXIS_STRIDE, EDS_PATH, MODES
@@ -135,11 +134,7 @@ OD = canopen.import_od(str(EDS_PATH), 1)
 
 @pytest.mark.parametrize("node_id", [1, 2])
 def test_loads_without_any_warning_or_log(node_id: int, caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.DEBUG, logger="canopen")
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        od = canopen.import_od(str(EDS_PATH), node_id)
-    assert [r.getMessage() for r in caplog.records if r.name.startswith("canopen")] == []
+    od = import_od_strictly(EDS_PATH, node_id, caplog)
     assert od[0x1400][1].default == 0x200 + node_id  # $NODEID resolved
 
 

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import configparser
-import logging
 import re
-import warnings
 
 import canopen
 import pytest
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
+from eds_check import import_od_strictly
 
 from sensor.ft_model import FtSensorParameters
 from sensor.ft_sensor import (
@@ -25,13 +24,7 @@ ACCESS = {"ro", "wo", "rw", "rwr", "rww", "const"}
 
 
 def load(node_id: int | None, caplog: pytest.LogCaptureFixture) -> canopen.ObjectDictionary:
-    """import_od with warnings as errors and every canopen log record captured."""
-    caplog.clear()
-    with caplog.at_level(logging.DEBUG, logger="canopen"), warnings.catch_warnings():
-        warnings.simplefilter("error")
-        od = canopen.import_od(str(EDS_PATH), node_id)
-    assert [r.getMessage() for r in caplog.records if r.name.startswith("canopen")] == []
-    return od
+    return import_od_strictly(EDS_PATH, node_id, caplog)
 
 
 def entries(od: canopen.ObjectDictionary) -> dict[tuple[int, int], ODVariable]:
