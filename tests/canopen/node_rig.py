@@ -9,16 +9,14 @@ frames with ``hub.receive`` and moves bench time with ``loop.advance_to``.
 
 from __future__ import annotations
 
-import itertools
-import os
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
 import canopen
+from manual_rig import ManualNodeRig, unique_channel, wait_for
 
 from hil.canopen.loop import EmulationLoop
 from hil.canopen.node import EmulatedNode
@@ -27,12 +25,6 @@ EDS = Path(__file__).resolve().parents[2] / "hil" / "canopen" / "data" / "generi
 NODE_ID = 5
 MARKER_ID = 0x7FF  # a frame nobody subscribes to: when the hub has seen it, all before is done
 
-_seq = itertools.count()
-
-
-def unique_channel(tag: str) -> str:
-    """A virtual channel name no other test (or xdist worker) uses."""
-    return f"node-{tag}-{os.getpid()}-{next(_seq)}"
 
 
 class _Recorder(can.Listener):
@@ -119,7 +111,7 @@ class MasterRig:
         assert not self.loop.errors, [str(e) for e in self.loop.errors]
 
 
-class ManualRig:
+class ManualRig(ManualNodeRig):
     """Emulated node on a hub without reader thread; the test drives time and frames."""
 
     def __init__(
@@ -130,44 +122,7 @@ class ManualRig:
         store: Any = None,
         tag: str = "x",
     ) -> None:
-        self.loop = EmulationLoop()
-        bus = can.Bus(interface="virtual", channel=unique_channel(tag))
-        self.hub = self.loop.add_hub("bus", bus, own_bus=True, reader=False)
-        self.node = node_cls(EDS, node_id, self.hub, self.loop.clock, store)
-        self.sent: list[can.Message] = []
-        self.hub.add_tap(lambda msg, d: self.sent.append(msg) if d == "tx" else None)
-
-    def inject(self, cob_id: int, data: bytes = b"") -> list[can.Message]:
-        """Dispatch one frame as if read from the bus; return what the node sent meanwhile."""
-        before = len(self.sent)
-        self.hub.receive(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
-        return self.sent[before:]
-
-    def advance(self, delta_us: int) -> list[can.Message]:
-        """Move bench time on; return what the node sent meanwhile."""
-        before = len(self.sent)
-        self.loop.advance_by(delta_us)
-        return self.sent[before:]
-
-    def nmt(self, cs: int, node_id: int | None = None) -> list[can.Message]:
-        """Send an NMT command to this node (``node_id`` 0 = broadcast)."""
-        target = self.node.node_id if node_id is None else node_id
-        return self.inject(0x000, bytes((cs, target)))
-
-    def close(self) -> None:
-        """Shut down; raise if node code raised in the loop."""
-        self.loop.close()
-        assert not self.loop.errors, [str(e) for e in self.loop.errors]
-
-
-def wait_for(pred: Callable[[], bool], timeout: float = 2.0, interval: float = 0.002) -> bool:
-    """Poll ``pred`` until true (AssertionError after ``timeout`` seconds)."""
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not met in time")
-        time.sleep(interval)
-    return True
+        super().__init__(lambda hub, clock: node_cls(EDS, node_id, hub, clock, store), tag=tag)
 
 
 def wait_emcy(remote: canopen.RemoteNode, code: int, timeout: float = 2.0) -> Any:

@@ -13,33 +13,25 @@ python-can virtual channel.
 
 from __future__ import annotations
 
-import itertools
-import os
 import threading
-import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
 from canopen import Network
 from canopen.profiles.p402 import BaseNode402
+from manual_rig import SYNC_ID, ManualNodeRig, unique_channel
+from manual_rig import wait_for as wait_for  # re-exported for the drive tests
 
 from drives.elmo import EDS_PATH, ElmoDrive
 from hil.canopen.loop import EmulationLoop
 
 NODE_ID = 11
 MASTER_ID = 1
-SYNC_ID = 0x080
 EMCY_ID = 0x80 + NODE_ID
 TPDO_IDS = tuple(base + NODE_ID for base in (0x180, 0x280, 0x380, 0x480))
 RPDO_IDS = tuple(base + NODE_ID for base in (0x200, 0x300, 0x400, 0x500))
 
-_seq = itertools.count()
-
-
-def unique_channel(tag: str) -> str:
-    """A virtual channel name no other test (or xdist worker) uses."""
-    return f"elmo-{tag}-{os.getpid()}-{next(_seq)}"
 
 
 def mapping(index: int, sub: int, bits: int) -> int:
@@ -56,42 +48,16 @@ def emcys(frames: Iterable[can.Message]) -> list[tuple[int, int, bytes]]:
     ]
 
 
-class ManualDriveRig:
+class ManualDriveRig(ManualNodeRig):
     """A drive on a hub without reader thread; the test drives time and frames."""
 
     def __init__(self, *, tag: str = "x", boot: bool = True, **drive_kwargs: Any) -> None:
-        self.loop = EmulationLoop()
-        bus = can.Bus(interface="virtual", channel=unique_channel(tag))
-        self.hub = self.loop.add_hub("bus", bus, own_bus=True, reader=False)
-        self.node = ElmoDrive(None, NODE_ID, self.hub, self.loop.clock, **drive_kwargs)
-        self.sent: list[can.Message] = []
-        self.hub.add_tap(lambda msg, d: self.sent.append(msg) if d == "tx" else None)
+        super().__init__(
+            lambda hub, clock: ElmoDrive(None, NODE_ID, hub, clock, **drive_kwargs), tag=tag
+        )
         if boot:
             self.node.power_on()
             self.nmt(0x01)
-
-    # -- frames and time ------------------------------------------------------------------
-
-    def inject(self, cob_id: int, data: bytes = b"") -> list[can.Message]:
-        """Dispatch one frame as if read from the bus; return what the node sent meanwhile."""
-        before = len(self.sent)
-        self.hub.receive(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
-        return self.sent[before:]
-
-    def nmt(self, cs: int) -> list[can.Message]:
-        """An NMT command to the drive."""
-        return self.inject(0x000, bytes((cs, NODE_ID)))
-
-    def advance(self, delta_us: int) -> list[can.Message]:
-        """Move bench time on; return what the node sent meanwhile."""
-        before = len(self.sent)
-        self.loop.advance_by(delta_us)
-        return self.sent[before:]
-
-    def sync(self, period_us: int = 10_000) -> list[can.Message]:
-        """Advance one SYNC period, then send a SYNC; return the node's frames."""
-        out = self.advance(period_us)
-        return out + self.inject(SYNC_ID)
 
     def syncs(self, n: int, period_us: int = 10_000) -> list[can.Message]:
         """``n`` SYNC periods."""
@@ -104,18 +70,7 @@ class ManualDriveRig:
         """A frame on RPDO ``number``'s default COB-ID."""
         return self.inject(RPDO_IDS[number - 1], data)
 
-    # -- object access (the SDO server's path) -----------------------------------------------
-
-    def write(self, index: int, sub: int, value: int) -> None:
-        """An SDO download (raises SdoAbort)."""
-        size = self.node.od.size_of(index, sub)
-        assert size is not None
-        self.node.write(index, sub, value.to_bytes(size, "little", signed=value < 0))
-
-    def read(self, index: int, sub: int = 0) -> Any:
-        """An SDO upload, decoded."""
-        data = self.node.read(index, sub)
-        return self.node.od.entry(index, sub).decode_raw(data)
+    # -- object access (the SDO server's path: write/read of ManualNodeRig) ------------------
 
     def map_pdo(self, comm: int, entries: list[int], trans_type: int | None = None,
                 cob_id: int | None = None) -> None:
@@ -135,11 +90,6 @@ class ManualDriveRig:
         """Shutdown, switch on + enable operation, by SDO (no SYNC needed)."""
         for cw in (0x06, 0x0F):
             self.write(0x6040, 0, cw)
-
-    def close(self) -> None:
-        """Shut down; raise if node code raised in the loop."""
-        self.loop.close()
-        assert not self.loop.errors, [str(e) for e in self.loop.errors]
 
 
 class MasterDriveRig:
@@ -196,12 +146,3 @@ class MasterDriveRig:
         finally:
             self.loop.close()
         assert not self.loop.errors, [str(e) for e in self.loop.errors]
-
-
-def wait_for(pred: Callable[[], bool], timeout: float = 2.0, interval: float = 0.002) -> None:
-    """Poll ``pred`` until true (AssertionError after ``timeout`` seconds)."""
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not met in time")
-        time.sleep(interval)
