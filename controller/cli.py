@@ -1,7 +1,8 @@
 """`sra-controller`: the central-computer program's command line.
 
-Exit codes: 0 success, 1 the command ran but found no answer (e.g. no valid IK branch),
-2 bad input (usage, unreadable or invalid file, non-finite numbers).
+Exit codes: 0 success, 1 the command ran but found no answer (e.g. no valid IK branch) or
+the docking aborted, 2 bad input (usage, unreadable or invalid file, non-finite numbers);
+`run` adds 3 boot failed, 4 safety trip, 5 bus error, 130 interrupted (docs/cli.md).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from controller import cli_kinematics
+from controller import cli_kinematics, cli_run
 from controller.cli_common import EXIT_BAD_INPUT, EXIT_OK, UsageError
 
 
@@ -22,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     cli_kinematics.register(subparsers)
+    cli_run.register(subparsers)
     return parser
 
 

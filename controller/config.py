@@ -35,6 +35,10 @@ NODE_KINDS = ("maestro", "ft_sensor")
 READINGS = ("arm_on_effector", "environment_on_effector")
 ORTHONORMAL_TOL = 1e-9
 MAESTRO_AXES = 4  # axes per Maestro (SPEC §5: objects at 0x6000 + (k−1)·0x800, k = 1..4)
+# Position counts per joint revolution when an axis does not say: a 4096-count motor
+# encoder behind the 16000:1 two-stage reduction of the emulated Elmo axes (docs/control.md).
+DEFAULT_COUNTS_PER_REV = 4096 * 16000
+REBOOT_REACTIONS = ("abort", "reconfigure")
 U32_MAX = 2**32 - 1
 
 _MISSING: Any = object()
@@ -81,11 +85,20 @@ class AxisMapping:
     joint: int
     node: str
     axis: int
+    counts_per_rev: int = DEFAULT_COUNTS_PER_REV  # position counts per joint revolution
 
     @property
     def object_offset(self) -> int:
         """The CiA 402 object offset of this axis in the Maestro: (axis − 1)·0x800."""
         return (self.axis - 1) * 0x800
+
+    def to_counts(self, angle: float) -> int:
+        """Joint angle (rad) → the axis's position counts (rounded to the nearest count)."""
+        return round(angle * self.counts_per_rev / (2.0 * math.pi))
+
+    def to_angle(self, counts: int) -> float:
+        """The axis's position counts → joint angle (rad)."""
+        return counts * 2.0 * math.pi / self.counts_per_rev
 
 
 @dataclass(frozen=True)
@@ -184,6 +197,12 @@ class TimeoutsConfig:
     sync_loss: float  # s of wall clock without a SYNC
     heartbeat: float  # s without a node's heartbeat (consumer time)
     heartbeat_period: float  # s: the master's own heartbeat and the nodes' producer time
+    pdo: float = 0.02  # s of wall clock after a SYNC to wait for that cycle's TPDOs
+
+
+@dataclass(frozen=True)
+class WatchConfig:
+    on_reboot: str = "abort"  # one of REBOOT_REACTIONS: a node rebooted mid-run
 
 
 @dataclass(frozen=True)
@@ -204,6 +223,7 @@ class ControllerConfig:
     docking: DockingConfig
     delays: DelaysConfig
     timeouts: TimeoutsConfig
+    watch: WatchConfig = WatchConfig()
 
     @property
     def period(self) -> float:
@@ -465,7 +485,7 @@ def _parse_axes(
     for i, raw_axis in enumerate(raw):
         where = f"{source}: axes[{i}]"
         axis = _mapping(raw_axis, where)
-        _known(axis, ("joint", "node", "axis"), where)
+        _known(axis, ("joint", "node", "axis", "counts_per_rev"), where)
         joint = _integer(axis, "joint", where, 1, JOINT_COUNT)
         if joint in by_joint:
             raise ConfigError(f"{where}.joint: joint {joint} is mapped twice")
@@ -479,7 +499,8 @@ def _parse_axes(
                 f"{where}.axis: axis {number} of {node} already drives joint {used[(node, number)]}"
             )
         used[(node, number)] = joint
-        by_joint[joint] = AxisMapping(joint=joint, node=node, axis=number)
+        counts = _integer(axis, "counts_per_rev", where, 1, U32_MAX, DEFAULT_COUNTS_PER_REV)
+        by_joint[joint] = AxisMapping(joint=joint, node=node, axis=number, counts_per_rev=counts)
     return tuple(by_joint[j] for j in range(1, JOINT_COUNT + 1))
 
 
@@ -680,6 +701,7 @@ TOP_KEYS = (
     "docking",
     "delays",
     "timeouts",
+    "watch",
 )
 
 
@@ -733,14 +755,28 @@ def parse_config(document: Any, source: str, base_dir: str | Path) -> Controller
 
     delays, dwhere = _section(top, "delays", f"{source}: ", ("communication",))
     timeouts, twhere = _section(
-        top, "timeouts", f"{source}: ", ("boot", "sync_loss", "heartbeat", "heartbeat_period")
+        top,
+        "timeouts",
+        f"{source}: ",
+        ("boot", "sync_loss", "heartbeat", "heartbeat_period", "pdo"),
     )
     timeouts_config = TimeoutsConfig(
         boot=_positive(timeouts, "boot", twhere),
         sync_loss=_positive(timeouts, "sync_loss", twhere),
         heartbeat=_positive(timeouts, "heartbeat", twhere),
         heartbeat_period=_positive(timeouts, "heartbeat_period", twhere),
+        pdo=_positive(timeouts, "pdo", twhere) if "pdo" in timeouts else TimeoutsConfig.pdo,
     )
+    if timeouts_config.pdo >= period:
+        raise ConfigError(
+            f"{twhere}.pdo: expected less than sync.period ({period:g} s), "
+            f"got {timeouts_config.pdo!r}"
+        )
+    watch_config = WatchConfig()
+    if "watch" in top:
+        raw_watch, wwhere = _section(top, "watch", f"{source}: ", ("on_reboot",))
+        watch_config = WatchConfig(on_reboot=_choice(raw_watch, "on_reboot", wwhere,
+                                                     REBOOT_REACTIONS))
     if timeouts_config.heartbeat <= timeouts_config.heartbeat_period:
         raise ConfigError(
             f"{twhere}.heartbeat: expected more than heartbeat_period "
@@ -767,6 +803,7 @@ def parse_config(document: Any, source: str, base_dir: str | Path) -> Controller
         docking=_parse_docking(top, source, arm),
         delays=DelaysConfig(communication=_number(delays, "communication", dwhere, minimum=0.0)),
         timeouts=timeouts_config,
+        watch=watch_config,
     )
 
 

@@ -33,6 +33,8 @@ nodes:
   ft_base: {node_id: 21, kind: ft_sensor, eds: ft_sensor, vendor_id: 0x53524148, product_code: 0x46540006}
 
 # Joint i is axis k of a Maestro (objects at 0x6000 + (k-1)*0x800 of that node).
+# counts_per_rev (optional, per axis): position counts per joint revolution, default
+# 65536000 = a 4096-count motor encoder behind a 16000:1 reduction (the emulated Elmo axes).
 axes:
   - {joint: 1, node: maestro_a, axis: 1}
   - {joint: 2, node: maestro_a, axis: 2}
@@ -124,3 +126,10 @@ timeouts:
   sync_loss: 1.0             # s without a SYNC (wall clock)
   heartbeat: 0.3             # s without a node's heartbeat
   heartbeat_period: 0.1      # s: the master's heartbeat and the nodes' producer time
+  pdo: 0.02                  # s (wall clock) after a SYNC to wait for that cycle's TPDOs;
+                             # a PDO later than that counts as missing (stale) this cycle
+
+# What to do when a node sends a boot-up mid-run (it lost its configuration):
+# abort (safe stop, exit 4) or reconfigure (boot that node again, then go on).
+watch:
+  on_reboot: abort

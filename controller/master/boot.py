@@ -386,6 +386,16 @@ class Master:
             return ""
         return f" (link state 0x2003:{axis} = {link}, last drive EMCY 0x{emcy & 0xFFFF:04X})"
 
+    def read_value(self, name: str, index: int, sub: int, what: str) -> int:
+        """One SDO upload as an unsigned integer; a refusal or silence is a BootError."""
+        return self._read(self.config.node(name), index, sub, what)
+
+    def pdo_cob_id(self, name: str, kind: str, number: int) -> int:
+        """The COB-ID of a node's TPDO or RPDO `number` as configured by the boot."""
+        remote = self.nodes[name]
+        maps = remote.tpdo if kind == "tpdo" else remote.rpdo
+        return int(maps[number].cob_id) & 0x7FF
+
     # -- helpers ------------------------------------------------------------------------------
 
     def _statusword(self, node: NodeConfig, off: int, where: str) -> int:

@@ -7,8 +7,13 @@ loop, once per cycle, the facts the safety supervisor needs (controller/control/
 * SYNC: the cycle number, counted from SYNC frames (with a counter the increments modulo
   0x1019's overflow, else one per frame), and the control time = cycle × period: the only
   time the controller uses for control (DESIGN.md);
-* ages on the wall clock (time.monotonic): seconds since the last SYNC and since each
-  node's last heartbeat, the only two wall-clock uses besides boot time-outs;
+* the age of each node's last heartbeat in control time (SYNC cycles since it × period):
+  a bench in lockstep runs many times faster than the wall clock, and a heartbeat period
+  is bench time, so only SYNC time measures it right; without SYNC the age stops growing
+  and the SYNC-loss watchdog takes over;
+* the age of the last SYNC on the wall clock (time.monotonic): the one wall-clock use
+  besides boot time-outs (DESIGN.md: a lost SYNC cannot be seen in SYNC time);
+* `wait_sync`: the run loop blocks on the next SYNC here;
 * EMCY frames decoded into `EmcyRecord`s (SPEC §5 layout: code, error register, bytes 3–7),
   drained by the run loop each cycle;
 * a node reboot while running: a boot-up frame (0x700+id, 0x00) after boot. The node is
@@ -71,8 +76,9 @@ class BusWatch:
         self.on_reboot = on_reboot
         self._clock = clock
         self._lock = threading.Lock()
+        self._sync_seen = threading.Condition(self._lock)
         self._names = {n.node_id: n.name for n in config.nodes}
-        self._last_heartbeat: dict[int, float] = {}
+        self._last_heartbeat: dict[int, int] = {}  # node id → SYNC cycle of its last beat
         self._nmt_state: dict[int, int] = {}
         self._emcy: list[EmcyRecord] = []
         self.reboots: list[RebootEvent] = []
@@ -80,6 +86,7 @@ class BusWatch:
         self._last_counter: int | None = None
         self._last_sync: float | None = None
         self._started: float | None = None
+        self._start_cycle = 0
         self._subscriptions: list[tuple[int, Callable[[int, bytearray, float], None]]] = []
 
     # -- life cycle --------------------------------------------------------------------------
@@ -87,6 +94,7 @@ class BusWatch:
     def start(self) -> None:
         """Subscribe; from now a boot-up frame counts as a reboot."""
         self._started = self._clock()
+        self._start_cycle = self._cycle
         subs: list[tuple[int, Callable[[int, bytearray, float], None]]] = [
             (SYNC_COB_ID, self._on_sync)
         ]
@@ -125,13 +133,20 @@ class BusWatch:
         age = self.sync_age()
         return age is not None and age > self.config.timeouts.sync_loss
 
+    def wait_sync(self, after: int, timeout: float) -> int | None:
+        """Block until the cycle count passes `after`; the new count, or None on time-out."""
+        with self._sync_seen:
+            if self._sync_seen.wait_for(lambda: self._cycle > after, timeout):
+                return self._cycle
+            return None
+
     def heartbeat_age(self) -> dict[int, float]:
-        """Node id → wall-clock seconds since its last heartbeat (since start if none yet)."""
-        now = self._clock()
+        """Node id → control-time seconds since its last heartbeat (since start if none)."""
         with self._lock:
-            start = self._started if self._started is not None else now
+            now = self._cycle
             return {
-                node: now - self._last_heartbeat.get(node, start) for node in self._names
+                node: (now - self._last_heartbeat.get(node, self._start_cycle)) * self.period
+                for node in self._names
             }
 
     def silent_nodes(self) -> list[str]:
@@ -168,15 +183,15 @@ class BusWatch:
                 step = 1
             self._cycle += step
             self._last_sync = now
+            self._sync_seen.notify_all()
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 1:
             return
         node = can_id - HEARTBEAT_BASE
-        now = self._clock()
         reboot: RebootEvent | None = None
         with self._lock:
-            self._last_heartbeat[node] = now
+            self._last_heartbeat[node] = self._cycle
             self._nmt_state[node] = data[0] & 0x7F
             if data[0] == BOOTUP:
                 reboot = RebootEvent(node, self._names.get(node, f"node {node}"), self._cycle)

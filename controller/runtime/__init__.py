@@ -1,0 +1,1 @@
+"""The run loop of `sra-controller run`: cyclic PDO exchange, one control cycle per SYNC."""
