@@ -125,13 +125,14 @@ class EmulatedArm:
         expected: ExpectedResponses | None = None,
         until: Callable[[], bool] | None = None,
         timeout_s: float = 1.0,
+        quiet_s: float | None = None,
     ) -> LockstepResult:
         """Lockstep on the host SYNC in the calling thread (default expectations:
-        :meth:`expected_responses`)."""
+        :meth:`expected_responses`; ``quiet_s``: EmulationLoop.run_lockstep)."""
         if expected is None:
             expected = self.expected_responses()
         return self.loop.run_lockstep(self.sync_hub, expected, cycles=cycles, until=until,
-                                      timeout_s=timeout_s)
+                                      timeout_s=timeout_s, quiet_s=quiet_s)
 
     # -- shutdown --------------------------------------------------------------------------
 

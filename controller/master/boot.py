@@ -24,6 +24,7 @@ controller produces; control time comes from SYNC frames (controller/master/watc
 from __future__ import annotations
 
 import contextlib
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -39,6 +40,7 @@ MASTER_NODE_ID = 0x7F  # the controller's own node id: its heartbeat is 0x77F
 NMT_START = 0x01
 NMT_RESET_COMMUNICATION = 0x82
 HEARTBEAT_BASE = 0x700
+SYNC_COB_ID = 0x080
 BOOTUP = 0x00
 HB_OPERATIONAL = 0x05
 HB_PRE_OPERATIONAL = 0x7F
@@ -103,25 +105,45 @@ def _in_state(statusword: int, mask_value: tuple[int, int]) -> bool:
 class HeartbeatProducer:
     """The controller's own heartbeat (0x700 + MASTER_NODE_ID), the one periodic frame it sends.
 
-    Scheduled by its own thread with a monotonic deadline instead of python-can's
-    send_periodic (DESIGN.md: python-can-remote drops a node whose periodic task changes).
-    The nodes' 0x1016 watch it, so it must run from before their consumer is configured
-    until the controller stops; `state` is the NMT state byte it reports.
+    Its period is SYNC time: `on_sync` beats every `sync_every`-th SYNC, so the nodes'
+    consumers (0x1016, which count bench time) see the configured period whether the bench
+    runs in real time or in lockstep many times faster. Before the first SYNC, or when SYNC
+    stops, a thread beats on the wall clock instead (a real bus with no SYNC yet still
+    needs the heartbeat). Not python-can's send_periodic (DESIGN.md: python-can-remote
+    drops a node whose periodic task changes). `state` is the NMT state byte it reports.
     """
 
     def __init__(
-        self, send: Callable[[int, bytes], None], period: float, node_id: int = MASTER_NODE_ID
+        self,
+        send: Callable[[int, bytes], None],
+        period: float,
+        node_id: int = MASTER_NODE_ID,
+        *,
+        sync_every: int | None = None,
     ) -> None:
         self._send = send
         self.period = period
+        self.sync_every = sync_every
         self.cob_id = HEARTBEAT_BASE + node_id
         self.state = HB_PRE_OPERATIONAL
+        self._syncs = 0
+        self._last_beat = -math.inf
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
     def beat(self) -> None:
-        """Send one heartbeat now (also usable from a caller's own loop)."""
-        self._send(self.cob_id, bytes([self.state]))
+        """Send one heartbeat now."""
+        self._last_beat = time.monotonic()
+        with contextlib.suppress(can.CanError):  # a full or closing bus: beat again later
+            self._send(self.cob_id, bytes([self.state]))
+
+    def on_sync(self) -> None:
+        """A SYNC was seen (notifier thread): beat when `sync_every` SYNCs have passed."""
+        if self.sync_every is None or self._stop.is_set():
+            return
+        self._syncs += 1
+        if self._syncs % self.sync_every == 0:
+            self.beat()
 
     def start(self) -> None:
         if self._thread is not None:
@@ -138,15 +160,13 @@ class HeartbeatProducer:
             self._thread = None
 
     def _run(self) -> None:
-        due = time.monotonic()
         while not self._stop.is_set():
-            with contextlib.suppress(can.CanError):  # a full or closing bus: beat again later
+            # The wall-clock fallback: beat only when no SYNC-driven beat came for a period.
+            idle = time.monotonic() - self._last_beat
+            if idle >= self.period:
                 self.beat()
-            due += self.period
-            now = time.monotonic()
-            if due < now:  # fell behind (a stalled process): do not burst to catch up
-                due = now + self.period
-            self._stop.wait(due - now)
+                idle = 0.0
+            self._stop.wait(self.period - idle)
 
 
 @dataclass
@@ -182,6 +202,8 @@ class Master:
         self.nodes: dict[str, canopen.RemoteNode] = {}
         self.heartbeat: HeartbeatProducer | None = None
         self.sync_period_us: int | None = None  # 0x1006 of the SYNC producer, after boot
+        self.sync_count = 0  # SYNC frames seen since connect
+        self._sync_seen = threading.Condition()
         self.booted = False
 
     @staticmethod
@@ -205,12 +227,32 @@ class Master:
             remote.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
             self.network.add_node(remote)
             self.nodes[node.name] = remote
+        period = self.config.timeouts.heartbeat_period
         self.heartbeat = HeartbeatProducer(
-            self.network.send_message, self.config.timeouts.heartbeat_period
+            self.network.send_message,
+            period,
+            sync_every=max(1, round(period / self.config.period)),
         )
+        self.network.subscribe(SYNC_COB_ID, self._on_sync)
         self.heartbeat.start()
 
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._sync_seen:
+            self.sync_count += 1
+            self._sync_seen.notify_all()
+        if self.heartbeat is not None:
+            self.heartbeat.on_sync()
+
+    def wait_sync(self, timeout: float) -> bool:
+        """Wait for the next SYNC (True) or `timeout` s of wall clock: boot-time polls of a
+        state that only a SYNC advances (the Maestros forward controlwords at SYNC) poll
+        once per SYNC, so a lockstep bench sees the controller idle between SYNCs."""
+        with self._sync_seen:
+            seen = self.sync_count
+            return self._sync_seen.wait_for(lambda: self.sync_count > seen, timeout)
+
     def close(self) -> None:
+        self.network.unsubscribe(SYNC_COB_ID, self._on_sync)
         if self.heartbeat is not None:
             self.heartbeat.stop()
             self.heartbeat = None
@@ -337,7 +379,7 @@ class Master:
             state = self._read(node, 0x2002, 2, "drive-bus state 0x2002:2")
             if state == DRIVE_BUS_RUNNING:
                 return
-            time.sleep(STATE_POLL_S * 5)
+            self.wait_sync(STATE_POLL_S * 5)
         raise BootError(
             f"{_where(node)}: drive bus not running within {timeout:g} s (0x2002:2 = {state})"
         )
@@ -372,7 +414,7 @@ class Master:
                 )
             self._write(node, 0x6040 + off, 0, 0, f"{where} controlword")
             self._write(node, 0x6040 + off, 0, CW_FAULT_RESET, f"{where} controlword")
-            time.sleep(STATE_POLL_S * 5)
+            self.wait_sync(STATE_POLL_S * 5)
             statusword = self._statusword(node, off, where)
 
     def _link_detail(self, node: NodeConfig, off: int) -> str:
@@ -416,7 +458,7 @@ class Master:
                     f"{_state_name(state)} within {timeout:g} s after {after}"
                     f"{self._link_detail(node, off)}"
                 )
-            time.sleep(STATE_POLL_S)
+            self.wait_sync(STATE_POLL_S * 5)
 
     @staticmethod
     def _retry(action: Callable[[], None]) -> None:

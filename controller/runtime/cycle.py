@@ -275,7 +275,7 @@ class ControlCycle:
             self.stopped_at = cycle
             reason = trips[0] if trips else None
             detail = f"{reason.reason.value}: {reason.detail}" if reason else str(abort)
-            if not self.hold:
+            if not self.hold and self.sequence.state is not State.ABORTED:
                 self.sequence.abort(cycle, t, detail)
                 transitions += tuple(tr.as_dict() for tr in self.sequence.log[-1:])
             setpoint = previous  # freeze: the rejected command is never sent

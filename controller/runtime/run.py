@@ -4,9 +4,9 @@ The life of a run (exit codes in `ExitCode`, docs/control.md "Running"):
 
 1. `Master.boot` (reset, identities, SDO configuration, start, axes enabled); a refusal
    is exit 3 with the node named. The F/T calibration is read from the sensor (0x2021).
-2. The controller's heartbeat moves from its boot-time thread onto the SYNC time base
-   (one beat every `timeouts.heartbeat_period` of SYNC time), so the nodes' consumers see
-   the period they were configured with whether the bench runs in real time or lockstep.
+2. The controller's heartbeat runs on SYNC time from the connect on (one beat every
+   `timeouts.heartbeat_period` of SYNC time, `HeartbeatProducer`), so the nodes'
+   consumers see their configured period whether the bench runs in real time or lockstep.
 3. Each SYNC: wait for it (`BusWatch.wait_sync`; none within `timeouts.sync_loss` of wall
    clock is itself a safety trip), collect the cycle's TPDOs, `ControlCycle.step`, send the
    RPDOs, write the cycle log line. A node reboot is handled per `watch.on_reboot`.
@@ -42,6 +42,7 @@ from controller.runtime.cycle import (
     warm_up,
 )
 
+SIGNAL_POLL_S = 0.05  # s: how often a wait for SYNC looks at SIGINT / SIGTERM
 SAFE_STOP_CONFIRM_S = 1.0  # s of SYNC time to see every axis stopped after a quick stop
 FT_CALIBRATION = ((0x2021, 0x2F, "force unit"), (0x2021, 0x30, "torque unit"),
                   (0x2021, 0x37, "counts per N"), (0x2021, 0x38, "counts per N·m"))
@@ -203,12 +204,8 @@ class RunLoop:
         watch = BusWatch(self.master.network, config, on_reboot=self._on_reboot)
         io = CyclicIo(self.master, watch, config)
         cycle = ControlCycle(config, calibration, hold=self.hold, law=self.law)
-        heartbeat = self.master.heartbeat
-        assert heartbeat is not None
-        beat_every = max(1, round(config.timeouts.heartbeat_period / config.period))
         watch.start()
         io.start()
-        heartbeat.stop()  # from now the heartbeat follows SYNC time (module docstring)
         last = watch.cycle
         first: int | None = None
         confirm_until: int | None = None
@@ -216,8 +213,10 @@ class RunLoop:
         sync_lost = False
         try:
             while True:
-                n = watch.wait_sync(last, config.timeouts.sync_loss)
-                if n is None:
+                n = self._next_sync(watch, last)
+                if n is None and self._stop.reason:
+                    n = last  # interrupted while waiting: stop now, not after a SYNC loss
+                elif n is None:
                     sync_lost = True
                     n = last  # no new cycle: the supervisor sees the SYNC age
                 if first is None:
@@ -247,8 +246,6 @@ class RunLoop:
                 was_stopped = cycle.stopped_at is not None
                 out = cycle.step(inputs)
                 io.send(out.controlwords, out.positions)
-                if k % beat_every == 0:
-                    heartbeat.beat()
                 self.log.write(out.log)
                 for tr in out.transitions:
                     say(f"{tr['from']} → {tr['to']}: {tr['reason']}", tr["cycle"], tr["t"])
@@ -261,7 +258,7 @@ class RunLoop:
                     assert confirm_until is not None
                     stopped = [sw is not None and axis_stopped(sw)
                                for sw in out.log["statuswords"]]
-                    if all(stopped) or k >= confirm_until or sync_lost:
+                    if all(stopped) or k >= confirm_until or sync_lost or self._stop.reason:
                         detail = "every axis stopped" if all(stopped) else (
                             "not every axis confirmed stopped")
                         say(f"safe stop: {detail}", k, t)
@@ -273,6 +270,17 @@ class RunLoop:
         finally:
             io.stop()
             watch.stop()
+
+    def _next_sync(self, watch: BusWatch, last: int) -> int | None:
+        """The next SYNC count, None after timeouts.sync_loss (or at once on a signal)."""
+        remaining = self.config.timeouts.sync_loss
+        while remaining > 0 and not self._stop.reason:
+            step = min(SIGNAL_POLL_S, remaining)
+            n = watch.wait_sync(last, step)
+            if n is not None:
+                return n
+            remaining -= step
+        return None
 
     def _reboot_abort(self, say: Callable[..., None], k: int, t: float) -> str | None:
         for event in self._take_reboots():

@@ -425,6 +425,7 @@ class EmulationLoop:
         cycles: int | None = None,
         until: Callable[[], bool] | None = None,
         timeout_s: float = 1.0,
+        quiet_s: float | None = None,
     ) -> LockstepResult:
         """Run lockstep in the calling thread until ``cycles`` SYNCs, ``until()`` or stop().
 
@@ -433,12 +434,16 @@ class EmulationLoop:
         response has been seen since that SYNC, or ``timeout_s`` of wall time (counted in
         ``lockstep_timeouts`` and logged with what was missing). With no timer armed, wait
         up to ``timeout_s`` for the outside world, then return (``stopped_by="idle"``).
+        ``quiet_s``: after each SYNC (and its expected responses) also wait until nothing
+        has come from outside for ``quiet_s`` of wall time — for a phase in which the other
+        side's frames cannot be listed in advance (a master's boot: SDO exchanges, then it
+        waits for the next SYNC), so time moves on exactly when the other side is idle.
         """
         if cycles is not None and cycles < 0:
             raise ValueError("cycles must be ≥ 0")
         self._enter()
         try:
-            return self._lockstep(sync_hub, expected, cycles, until, timeout_s)
+            return self._lockstep(sync_hub, expected, cycles, until, timeout_s, quiet_s)
         finally:
             self._leave()
 
@@ -457,7 +462,7 @@ class EmulationLoop:
 
         def body() -> None:
             try:
-                fut.set_result(self._lockstep(sync_hub, expected, cycles, until, timeout_s))
+                fut.set_result(self._lockstep(sync_hub, expected, cycles, until, timeout_s, None))
             except BaseException as exc:
                 fut.set_exception(exc)
 
@@ -471,6 +476,7 @@ class EmulationLoop:
         cycles: int | None,
         until: Callable[[], bool] | None,
         timeout_s: float,
+        quiet_s: float | None = None,
     ) -> LockstepResult:
         clock = self.clock
         items = self._inbox_items
@@ -508,8 +514,11 @@ class EmulationLoop:
                     continue
                 before = sync_hub.sync_count
                 clock.advance_to(due)
-                if waits and sync_hub.sync_count != before and not tracker.done:
+                synced = sync_hub.sync_count != before
+                if waits and synced and not tracker.done:
                     self._await_responses(tracker, timeout_s, sync_hub, result)
+                if quiet_s is not None and synced:
+                    self._await_quiet(quiet_s)
                 if until is not None and until():
                     result.stopped_by = "until"
                     break
@@ -528,6 +537,16 @@ class EmulationLoop:
             return False
         self._run_item(item)
         return True
+
+    def _await_quiet(self, quiet_s: float) -> None:
+        """Dispatch items until none arrives for ``quiet_s`` (or stop())."""
+        get = self.inbox.get
+        while not self._stopping:
+            try:
+                item = get(timeout=quiet_s)
+            except queue.Empty:
+                return
+            self._run_item(item)
 
     def _await_responses(
         self,

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from hil.plant.arm_data import load_dh_table
 from hil.plant.docking import DockingEnvironment, DockingParameters, DockingSample, rpy_matrix
 
 FLIP = np.diag([1.0, -1.0, -1.0])
@@ -18,20 +18,8 @@ ARM_FILE = Path(__file__).resolve().parents[2] / "controller" / "data" / "arm_sr
 
 
 def sra7_table() -> np.ndarray:
-    """(7, 4) rows (offset, d, a, alpha) in rad and m from the arm data file (read as data:
-    the plant never goes through the controller package)."""
-    data = yaml.safe_load(ARM_FILE.read_text(encoding="utf-8"))
-    lengths = data["lengths"]
-
-    def length(value: object) -> float:
-        return float(lengths[value]) if isinstance(value, str) else float(value)
-
-    return np.array(
-        [
-            [math.radians(j["offset"]), length(j["d"]), length(j["a"]), math.radians(j["alpha"])]
-            for j in data["joints"]
-        ]
-    )
+    """(7, 4) rows (offset, d, a, alpha) in rad and m from the arm data file."""
+    return load_dh_table(ARM_FILE)[0]
 
 
 def axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""The bench: emulated arm + plant + controller process, recorded (docs/harness.md)."""

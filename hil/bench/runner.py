@@ -1,0 +1,521 @@
+"""A bench run: the emulated arm and its physics on one side, the controller process on the other.
+
+What one run does (docs/harness.md):
+
+1. Build the topology's buses and nodes (`build_emulated_arm`), the drives at the plant's
+   start pose, the host bus served on a LoopbackBridge (127.0.0.1, ephemeral port), the
+   plant (`DockingWorld`: arm FK from the drives' angles, docking contact, wrench into the
+   tool F/T sensor) stepped at each host SYNC right before the sensor samples.
+2. Record every frame of every bus to a python-can log as it passes, and at each SYNC of
+   the control phase one row of truth and decoded signals (`SIGNALS`).
+3. Start the controller (`ControllerProcess`), bus passed the python-can way.
+4. Boot phase: lockstep with no expected responses, each SYNC sent once the controller has
+   been quiet for `BOOT_QUIET_S` (its boot is SDO exchanges and waits for SYNC), or real
+   time. The control phase starts at the SYNC after which the controller's first set-point
+   RPDO is seen: its time is t = 0 of the record, so a record does not depend on how long
+   the boot took.
+5. Control phase: lockstep expecting, after each SYNC, every device TPDO and every
+   controller RPDO (or real time). The plant's capture is enabled `capture_at` seconds
+   into it (the controller first captures the F/T bias with the tool unloaded), the
+   timeline's faults fire at their times, and the run ends when the controller exits, at
+   `duration`, or on a stop event.
+6. Whatever happens (failure, Ctrl-C): the controller is stopped, every thread, bus and the
+   bridge closed, the bus logs completed; the caller writes the record.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from hil.assembly import EmulatedArm, build_emulated_arm
+from hil.bench.controller_process import ControllerProcess, default_argv
+from hil.canopen.faults import FaultInjector, FaultRule
+from hil.canopen.hub import Direction
+from hil.canopen.loop import ExpectedResponses
+from hil.plant.arm import ArmPlant
+from hil.plant.arm_data import load_dh_table
+from hil.plant.dh_chain import DHChain
+from hil.plant.docking import DockingEnvironment, DockingParameters, DockingSample
+from hil.plant.world import DockingWorld
+from hil.topology import Topology
+
+BOOT_QUIET_S = 0.02  # s of wall clock with nothing from the controller: it waits for SYNC
+BOOT_TIMEOUT_S = 60.0  # s of wall clock for the controller to start its cycles
+LOCKSTEP_TIMEOUT_S = 2.0  # s of wall clock to wait for one cycle's responses
+RPDO_BASES = (0x200, 0x300, 0x400, 0x500)
+QUICK_STOP_MASK, QUICK_STOP_VALUE = 0x86, 0x02
+STOPPED = ((0x6F, 0x07), (0x4F, 0x40), (0x4F, 0x08), (0x4F, 0x0F))
+AXIS_STRIDE = 0x800
+
+
+class BenchError(RuntimeError):
+    """The run could not happen as configured (the message says which part)."""
+
+
+@dataclass(frozen=True)
+class TimedAction:
+    """A timeline entry resolved for the bench: when (control-phase time, or an event plus
+    an offset) and what (a callable taking the bench)."""
+
+    label: str
+    action: Callable[[Bench], None]
+    time_s: float | None = None
+    cycle: int | None = None
+    event: str | None = None
+    offset_s: float = 0.0
+
+
+@dataclass
+class BenchSettings:
+    name: str
+    topology: Topology
+    docking: DockingParameters
+    start_joints: tuple[float, ...]  # rad, the drives' initial angles
+    controller_config: Path  # the controller YAML the process is given
+    controller_argv: Sequence[str] | None = None  # None: this project's sra-controller run
+    mode: str = "lockstep"  # lockstep | realtime
+    duration_s: float = 150.0  # s of control-phase time at most
+    capture_at_s: float = 3.0  # s into the control phase the plant's capture is enabled
+    stop_on: str = "controller_exit"  # controller_exit | duration | event
+    stop_event: str | None = None
+    stop_after_s: float = 0.0
+    timeline: Sequence[TimedAction] = ()
+    log_suffix: str = ".blf"
+    frame_loss_seed: int = 0
+
+
+@dataclass
+class Event:
+    name: str
+    t: float
+    cycle: int
+    detail: str = ""
+
+
+@dataclass
+class BenchResult:
+    """What the run produced; the record is built from it (hil/bench/record.py)."""
+
+    rows: list[dict[str, float]] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    bus_logs: dict[str, Path] = field(default_factory=dict)
+    controller_exit: int | None = None
+    controller_stderr: str = ""
+    controller_argv: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+    boot_wall_s: float = 0.0
+    control_wall_s: float = 0.0
+    bench_s: float = 0.0
+    lockstep_timeouts: int = 0
+    errors: list[str] = field(default_factory=list)
+    interrupted: bool = False
+
+    def first(self, name: str) -> Event | None:
+        return next((e for e in self.events if e.name == name), None)
+
+
+def _signal_names() -> tuple[str, ...]:
+    joints = range(1, 8)
+    return (
+        "t", "cycle",
+        *(f"q{j}" for j in joints), *(f"cmd_q{j}" for j in joints),
+        *(f"sw{j}" for j in joints), *(f"cw{j}" for j in joints),
+        "tool_x", "tool_y", "tool_z", "gap", "lateral_offset", "misalignment", "lever_arm",
+        "cable_tension", "cable_free_length", "seat_force", "adapter_lift", "contact_fz",
+        "contact_fx", "contact_fy", "contact_tx", "contact_ty", "contact_tz",
+        "ft_fx", "ft_fy", "ft_fz", "ft_tx", "ft_ty", "ft_tz", "captured", "latched",
+    )
+
+
+SIGNALS = _signal_names()
+
+
+class Bench:
+    """One run (module docstring); `run` returns a BenchResult, always closing everything."""
+
+    def __init__(self, settings: BenchSettings, directory: Path) -> None:
+        self.settings = settings
+        self.directory = directory
+        self.result = BenchResult()
+        self.arm: EmulatedArm | None = None
+        self.controller: ControllerProcess | None = None
+        self.world: DockingWorld | None = None
+        self.faults: dict[str, FaultInjector] = {}
+        self._loggers: list[can.Listener] = []
+        self._period_s = settings.topology.sync_period_us * 1e-6
+        self._start_sync: int | None = None  # host SYNC count at the control start
+        self._armed = False
+        self._pending = list(settings.timeline)
+        self._rpdo_ids: frozenset[int] = frozenset()
+        self._controller_cob_ids: set[int] = set()
+        self._safe_stop_seen = False
+        self._stop_requested: str | None = None
+        self._sample: DockingSample | None = None
+        self._frozen_wall_s = 0.0
+
+    # -- public ------------------------------------------------------------------------------
+
+    def run(self) -> BenchResult:
+        t0 = time.perf_counter()
+        try:
+            self._build()
+            self._start_controller()
+            self._boot_phase()
+            if self._start_sync is not None:
+                self._control_phase()
+        except KeyboardInterrupt:
+            self.result.interrupted = True
+            self.result.errors.append("interrupted (Ctrl-C)")
+        except BenchError as exc:
+            self.result.errors.append(str(exc))
+        finally:
+            self._shutdown()
+            self.result.wall_s = time.perf_counter() - t0
+        return self.result
+
+    @property
+    def control_time(self) -> float:
+        """s since the control start (SYNC time of the host bus)."""
+        if self._start_sync is None or self.arm is None:
+            return 0.0
+        return (self.arm.sync_hub.sync_count - self._start_sync) * self._period_s
+
+    @property
+    def control_cycle(self) -> int:
+        if self._start_sync is None or self.arm is None:
+            return 0
+        return self.arm.sync_hub.sync_count - self._start_sync
+
+    def event(self, name: str, detail: str = "") -> None:
+        self.result.events.append(Event(name, round(self.control_time, 9), self.control_cycle,
+                                        detail))
+
+    # -- fault hooks for timeline actions (loop thread) -----------------------------------------
+
+    def node(self, name: str) -> Any:
+        assert self.arm is not None
+        if name not in self.arm.nodes:
+            raise BenchError(f"no node {name!r} in topology {self.settings.topology.name}")
+        return self.arm.nodes[name]
+
+    def injector(self, bus: str | None = None) -> FaultInjector:
+        assert self.arm is not None
+        bus = self.settings.topology.host_bus if bus is None else bus
+        if bus not in self.faults:
+            self.faults[bus] = FaultInjector(self.arm.hubs[bus],
+                                             rng_seed=self.settings.frame_loss_seed)
+        return self.faults[bus]
+
+    def add_frame_fault(self, rule: FaultRule, bus: str | None = None) -> Any:
+        return self.injector(bus).add(rule)
+
+    def freeze_time(self, seconds: float) -> None:
+        """Hold the bench clock for `seconds` of wall time (a SYNC producer that stops):
+        frames are still dispatched, nothing is scheduled."""
+        assert self.arm is not None
+        self._frozen_wall_s += seconds
+        deadline = time.perf_counter() + seconds
+        while (remaining := deadline - time.perf_counter()) > 0:
+            self.arm.loop.poll(min(remaining, 0.05))
+
+    def enable_capture(self) -> None:
+        self._armed = True
+
+    # -- building ----------------------------------------------------------------------------
+
+    def _build(self) -> None:
+        s = self.settings
+        self.directory.mkdir(parents=True, exist_ok=True)
+        try:
+            self.arm = build_emulated_arm(s.topology, bridge=True)
+        except Exception as exc:
+            raise BenchError(f"the emulated arm did not come up: {exc}") from exc
+        arm = self.arm
+        for name, hub in arm.hubs.items():
+            path = self.directory / f"bus_{name}{s.log_suffix}"
+            logger = can.Logger(str(path))
+            self._loggers.append(logger)
+            self.result.bus_logs[name] = path
+            hub.add_tap(self._logging_tap(logger))
+        table, base = load_dh_table()
+        plant = ArmPlant(DHChain.from_table(table, base), arm.drives)
+        self.world = DockingWorld(plant, DockingEnvironment(s.docking), arm.sensors["tool"])
+        maestros = [n for n in s.topology.nodes if n.kind == "maestro"]
+        ids = {base + spec.node_id for spec in maestros for base in RPDO_BASES}
+        self._rpdo_ids = frozenset(ids)
+        arm.sync_hub.add_tap(self._control_tap)
+        sensor = arm.sensors["tool"]
+        original = sensor.on_sync
+
+        def on_sync(counter: int | None) -> None:
+            self._on_host_sync()
+            original(counter)
+
+        sensor.on_sync = on_sync  # the plant steps right before this SYNC's sample
+
+    def _logging_tap(self, logger: can.Listener) -> Callable[[can.Message, Direction], None]:
+        def tap(msg: can.Message, _direction: Direction) -> None:
+            logger.on_message_received(msg)
+
+        return tap
+
+    def _control_tap(self, msg: can.Message, direction: Direction) -> None:
+        """Frames of the host bus: the controller's RPDOs mark the control start."""
+        if direction == "tx" or msg.arbitration_id not in self._rpdo_ids:
+            return
+        self._controller_cob_ids.add(msg.arbitration_id)
+        if self._start_sync is None and self.arm is not None:
+            self._start_sync = self.arm.sync_hub.sync_count
+
+    def _start_controller(self) -> None:
+        assert self.arm is not None and self.arm.bridge is not None
+        s = self.settings
+        argv = list(s.controller_argv) if s.controller_argv else default_argv()
+        bus = {"interface": "remote", "channel": self.arm.bridge.url}
+        self.controller = ControllerProcess(
+            argv, bus, self.directory,
+            {"config": str(s.controller_config),
+             "cycle_log": str(self.directory / "controller.cycles.jsonl")},
+        )
+        self.result.controller_argv = self.controller.argv
+        self.controller.start()
+
+    # -- phases ------------------------------------------------------------------------------
+
+    def _boot_phase(self) -> None:
+        assert self.arm is not None and self.controller is not None
+        t0 = time.perf_counter()
+        deadline = t0 + BOOT_TIMEOUT_S
+        arm, controller = self.arm, self.controller
+
+        def started() -> bool:
+            if self._start_sync is not None:
+                return True
+            if not controller.running:
+                raise BenchError(self._died("during its boot"))
+            if time.perf_counter() > deadline:
+                raise BenchError(f"the controller did not start its cycles within "
+                                 f"{BOOT_TIMEOUT_S:g} s")
+            return False
+
+        if self.settings.mode == "realtime":
+            arm.loop.start_realtime()
+            while not started():
+                time.sleep(0.01)
+        else:
+            arm.run_lockstep(expected=ExpectedResponses(frozenset()), until=started,
+                             timeout_s=LOCKSTEP_TIMEOUT_S, quiet_s=BOOT_QUIET_S)
+        self.result.boot_wall_s = time.perf_counter() - t0
+        self.event("control_start")
+
+    def _control_phase(self) -> None:
+        assert self.arm is not None and self.controller is not None
+        arm = self.arm
+        t0 = time.perf_counter()
+        if self.settings.mode == "realtime":
+            while not self._should_stop():
+                time.sleep(0.01)
+        else:
+            expected = arm.expected_responses(self._rpdo_ids & frozenset(self._cob_ids()))
+            result = arm.run_lockstep(expected=expected, until=self._should_stop,
+                                      timeout_s=LOCKSTEP_TIMEOUT_S)
+            self.result.lockstep_timeouts = result.timeouts
+        self.result.control_wall_s = time.perf_counter() - t0 - self._frozen_wall_s
+        self.result.bench_s = self.control_time
+
+    def _cob_ids(self) -> set[int]:
+        """The controller's RPDO COB-IDs: one per configured axis (what its first cycle
+        sent; frames of the same cycle may still be in flight, so wait for the 7)."""
+        assert self.arm is not None
+        deadline = time.perf_counter() + LOCKSTEP_TIMEOUT_S
+        joints = len(self.settings.topology.joints)
+        while len(self._controller_cob_ids) < joints and time.perf_counter() < deadline:
+            self.arm.loop.poll(0.01)
+        return set(self._controller_cob_ids)
+
+    def _should_stop(self) -> bool:
+        s = self.settings
+        controller = self.controller
+        assert controller is not None
+        if self._stop_requested:
+            return True
+        if not controller.running:
+            self.event("controller_exit", f"exit code {controller.returncode}")
+            self._stop_requested = "controller_exit"
+            return True
+        if self.control_time >= s.duration_s - 1e-9:
+            self.event("end", f"duration {s.duration_s:g} s")
+            self._stop_requested = "duration"
+            return True
+        if s.stop_on == "event" and s.stop_event:
+            ev = self.result.first(s.stop_event)
+            if ev is not None and self.control_time >= ev.t + s.stop_after_s - 1e-9:
+                self.event("end", f"{s.stop_after_s:g} s after {s.stop_event}")
+                self._stop_requested = "event"
+                return True
+        return False
+
+    # -- each host SYNC (loop thread) --------------------------------------------------------
+
+    def _on_host_sync(self) -> None:
+        if self._start_sync is None or self.arm is None or self.world is None:
+            return
+        t = self.control_time
+        if not self._armed and t >= self.settings.capture_at_s - 1e-9:
+            self._armed = True
+            self.event("capture_enabled")
+        self._fire_due(t)
+        if self._armed:
+            sample = self.world.step(self.arm.loop.clock.now_us)
+            self._track_events(self._sample, sample)
+            self._sample = sample
+        else:
+            self.world.arm.update()
+        self._row(t)
+
+    def _fire_due(self, t: float) -> None:
+        still: list[TimedAction] = []
+        for item in self._pending:
+            due: float | None = item.time_s
+            if item.cycle is not None:
+                due = item.cycle * self._period_s
+            if item.event is not None:
+                ev = self.result.first(item.event)
+                due = None if ev is None else ev.t + item.offset_s
+            if due is not None and t >= due - 1e-9:
+                self.event("fault" if item.label != "release" else "release", item.label)
+                try:
+                    item.action(self)
+                except BenchError as exc:
+                    self.result.errors.append(str(exc))
+            else:
+                still.append(item)
+        self._pending = still
+
+    def _track_events(self, before: DockingSample | None, now: DockingSample) -> None:
+        for name, flag in (("capture", "captured"), ("latch", "latched"),
+                           ("lift_off", "adapter_airborne")):
+            if getattr(now, flag) and (before is None or not getattr(before, flag)):
+                if name != "lift_off" or self.result.first("lift_off") is None:
+                    self.event(name)
+
+    def _row(self, t: float) -> None:
+        arm, world = self.arm, self.world
+        assert arm is not None and world is not None
+        state = world.arm.state
+        row: dict[str, float] = {"t": round(t, 9), "cycle": float(self.control_cycle)}
+        topology = self.settings.topology
+        stopped_all = True
+        for j, spec in enumerate(topology.joints, start=1):
+            row[f"q{j}"] = float(state.q[j - 1])
+            maestro, axis = self._axis_of(spec.node_id)
+            off = (axis - 1) * AXIS_STRIDE
+            cmd = maestro.od.get(0x60C1 + off, 1)
+            drive = arm.drives[j - 1]
+            per_rev = drive.motion.servo.params.factor_group().increments_per_joint_rev
+            row[f"cmd_q{j}"] = float(cmd) * 2.0 * math.pi / per_rev
+            sw = int(maestro.od.get(0x6041 + off, 0))
+            cw = int(maestro.od.get(0x6040 + off, 0))
+            row[f"sw{j}"], row[f"cw{j}"] = float(sw), float(cw)
+            halted = (cw & QUICK_STOP_MASK == QUICK_STOP_VALUE) or any(
+                sw & m == v for m, v in STOPPED)
+            stopped_all = stopped_all and halted
+        if stopped_all and not self._safe_stop_seen:
+            self._safe_stop_seen = True
+            self.event("safe_stop")
+        pose = state.tool_pose
+        row["tool_x"], row["tool_y"], row["tool_z"] = (float(v) for v in pose[:3, 3])
+        sample = self._sample
+        if sample is not None:
+            row.update(gap=sample.gap, lateral_offset=sample.lateral_offset,
+                       misalignment=sample.misalignment, lever_arm=sample.lever_arm,
+                       cable_tension=sample.cable_tension,
+                       cable_free_length=sample.cable_free_length,
+                       seat_force=sample.seat_force, adapter_lift=sample.adapter_lift,
+                       contact_fz=sample.cable_tension - sample.seat_force,
+                       captured=float(sample.captured), latched=float(sample.latched))
+            for key, value in zip(("contact_fx", "contact_fy", "contact_tx", "contact_ty",
+                                   "contact_tz"),
+                                  (sample.wrench_contact[i] for i in (0, 1, 3, 4, 5)),
+                                  strict=True):
+                row[key] = float(value)
+        else:
+            for key in SIGNALS:
+                row.setdefault(key, 0.0)
+        reading = arm.sensors["tool"].reading()
+        for key, value in zip(("ft_fx", "ft_fy", "ft_fz", "ft_tx", "ft_ty", "ft_tz"), reading,
+                              strict=True):
+            row[key] = float(value)
+        self.result.rows.append(row)
+
+    def _axis_of(self, drive_id: int) -> tuple[Any, int]:
+        cache = getattr(self, "_axis_cache", None)
+        if cache is None:
+            cache = {}
+            topology = self.settings.topology
+            assert self.arm is not None
+            for spec in topology.nodes:
+                if spec.kind != "maestro":
+                    continue
+                ids = topology.resolved_options(spec).get("drive_ids", ())
+                for k, drive in enumerate(ids, start=1):
+                    cache[drive] = (self.arm.nodes[spec.name], k)
+            self._axis_cache = cache
+        return cache[drive_id]
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    def _died(self, when: str) -> str:
+        assert self.controller is not None
+        return (f"the controller exited {when} with code {self.controller.returncode}; "
+                f"its stderr ends:\n{self.controller.stderr_tail()}")
+
+    def _shutdown(self) -> None:
+        if self.controller is not None:
+            self.result.controller_exit = self.controller.stop()
+            self.result.controller_stderr = self.controller.stderr_tail()
+        for injector in self.faults.values():
+            try:
+                injector.close()
+            except Exception as exc:  # closing must go on
+                self.result.errors.append(f"fault injector: {exc}")
+        if self.arm is not None:
+            try:
+                self.arm.close()
+            except Exception as exc:
+                self.result.errors.append(f"closing the arm: {exc}")
+        for logger in self._loggers:
+            logger.stop()
+        self._loggers = []
+
+
+def start_pose_topology(topology: Topology, joints: Sequence[float]) -> Topology:
+    """The topology with every joint's drive starting at `joints` (rad)."""
+    import dataclasses
+
+    nodes = []
+    for spec in topology.nodes:
+        if spec.joint is not None:
+            options = dict(spec.options)
+            options["joint_angle"] = float(joints[spec.joint - 1])
+            spec = dataclasses.replace(spec, options=options)
+        nodes.append(spec)
+    return dataclasses.replace(topology, nodes=tuple(nodes))
+
+
+def with_queue_depth(topology: Topology, depth: int | None) -> Topology:
+    import dataclasses
+
+    return topology if depth is None else dataclasses.replace(topology, queue_depth=depth)
+
+
+def mapping_of(values: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in values.items()}
