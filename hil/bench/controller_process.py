@@ -30,7 +30,9 @@ def default_argv() -> list[str]:
             "--cycle-log", CYCLE_LOG_ARG, BUS_ARGS]
 
 
-def expand_argv(argv: Sequence[str], bus: Mapping[str, str], values: Mapping[str, str]) -> list[str]:
+def expand_argv(
+    argv: Sequence[str], bus: Mapping[str, str], values: Mapping[str, str]
+) -> list[str]:
     """Replace the placeholders: `{bus_args}` → -i/-c/-b, `{config}` etc. → their values."""
     out: list[str] = []
     for arg in argv:

@@ -36,6 +36,7 @@ import can
 import numpy as np
 
 from hil.assembly import EmulatedArm, build_emulated_arm
+from hil.bench.buslog import BusLog
 from hil.bench.controller_process import ControllerProcess, default_argv
 from hil.canopen.faults import FaultInjector, FaultRule
 from hil.canopen.hub import Direction
@@ -149,7 +150,7 @@ class Bench:
         self.controller: ControllerProcess | None = None
         self.world: DockingWorld | None = None
         self.faults: dict[str, FaultInjector] = {}
-        self._loggers: list[can.Listener] = []
+        self._logs: list[BusLog] = []
         self._period_s = settings.topology.sync_period_us * 1e-6
         self._start_sync: int | None = None  # host SYNC count at the control start
         self._armed = False
@@ -160,6 +161,8 @@ class Bench:
         self._stop_requested: str | None = None
         self._sample: DockingSample | None = None
         self._frozen_wall_s = 0.0
+        self._later: list[tuple[int, Callable[[], None]]] = []
+        self.wrench_offset = np.zeros(6)  # N, N·m added to what the tool sensor feels
 
     # -- public ------------------------------------------------------------------------------
 
@@ -229,6 +232,14 @@ class Bench:
     def enable_capture(self) -> None:
         self._armed = True
 
+    @property
+    def period_s(self) -> float:
+        return self._period_s
+
+    def after_cycles(self, cycles: int, fn: Callable[[], None]) -> None:
+        """Run `fn` (loop thread) at the host SYNC `cycles` from now."""
+        self._later.append((self.control_cycle + max(1, int(cycles)), fn))
+
     # -- building ----------------------------------------------------------------------------
 
     def _build(self) -> None:
@@ -240,14 +251,14 @@ class Bench:
             raise BenchError(f"the emulated arm did not come up: {exc}") from exc
         arm = self.arm
         for name, hub in arm.hubs.items():
-            path = self.directory / f"bus_{name}{s.log_suffix}"
-            logger = can.Logger(str(path))
-            self._loggers.append(logger)
-            self.result.bus_logs[name] = path
-            hub.add_tap(self._logging_tap(logger))
+            log = BusLog(self.directory / f"bus_{name}{s.log_suffix}")
+            log.attach(hub)
+            self._logs.append(log)
+            self.result.bus_logs[name] = log.path
         table, base = load_dh_table()
         plant = ArmPlant(DHChain.from_table(table, base), arm.drives)
-        self.world = DockingWorld(plant, DockingEnvironment(s.docking), arm.sensors["tool"])
+        self.world = DockingWorld(plant, DockingEnvironment(s.docking),
+                                  _SensorFeed(arm.sensors["tool"], self.wrench_offset))
         maestros = [n for n in s.topology.nodes if n.kind == "maestro"]
         ids = {base + spec.node_id for spec in maestros for base in RPDO_BASES}
         self._rpdo_ids = frozenset(ids)
@@ -260,12 +271,6 @@ class Bench:
             original(counter)
 
         sensor.on_sync = on_sync  # the plant steps right before this SYNC's sample
-
-    def _logging_tap(self, logger: can.Listener) -> Callable[[can.Message, Direction], None]:
-        def tap(msg: can.Message, _direction: Direction) -> None:
-            logger.on_message_received(msg)
-
-        return tap
 
     def _control_tap(self, msg: can.Message, direction: Direction) -> None:
         """Frames of the host bus: the controller's RPDOs mark the control start."""
@@ -373,13 +378,19 @@ class Bench:
             self._armed = True
             self.event("capture_enabled")
         self._fire_due(t)
+        if self._later:
+            now = self.control_cycle
+            due = [fn for c, fn in self._later if c <= now]
+            self._later = [(c, fn) for c, fn in self._later if c > now]
+            for fn in due:
+                fn()
         if self._armed:
             sample = self.world.step(self.arm.loop.clock.now_us)
             self._track_events(self._sample, sample)
             self._sample = sample
         else:
             self.world.arm.update()
-        self._row(t)
+        self.arm.loop.call_soon(self._row_now(t, self._sample))
 
     def _fire_due(self, t: float) -> None:
         still: list[TimedAction] = []
@@ -401,13 +412,21 @@ class Bench:
         self._pending = still
 
     def _track_events(self, before: DockingSample | None, now: DockingSample) -> None:
-        for name, flag in (("capture", "captured"), ("latch", "latched"),
-                           ("lift_off", "adapter_airborne")):
-            if getattr(now, flag) and (before is None or not getattr(before, flag)):
-                if name != "lift_off" or self.result.first("lift_off") is None:
-                    self.event(name)
+        """Plant events, each the first time it happens: capture, seated (the effector
+        reaches the seat), latch, lift_off (the adapter leaves the floor)."""
+        flags = (("capture", now.captured), ("seated", now.seat_force > 0.0 or now.latched),
+                 ("latch", now.latched), ("lift_off", now.adapter_airborne))
+        for name, happened in flags:
+            if happened and self.result.first(name) is None:
+                self.event(name)
 
-    def _row(self, t: float) -> None:
+    def _row_now(self, t: float, sample: DockingSample | None) -> Callable[[], None]:
+        """The row of this SYNC, recorded once this SYNC's frames are out (call_soon: in
+        lockstep it runs while the bench waits for the controller's answer). The Maestros'
+        and sensor's objects it reads change only at the next SYNC."""
+        return lambda: self._row(t, sample)
+
+    def _row(self, t: float, sample: DockingSample | None) -> None:
         arm, world = self.arm, self.world
         assert arm is not None and world is not None
         state = world.arm.state
@@ -433,7 +452,6 @@ class Bench:
             self.event("safe_stop")
         pose = state.tool_pose
         row["tool_x"], row["tool_y"], row["tool_z"] = (float(v) for v in pose[:3, 3])
-        sample = self._sample
         if sample is not None:
             row.update(gap=sample.gap, lateral_offset=sample.lateral_offset,
                        misalignment=sample.misalignment, lever_arm=sample.lever_arm,
@@ -492,9 +510,26 @@ class Bench:
                 self.arm.close()
             except Exception as exc:
                 self.result.errors.append(f"closing the arm: {exc}")
-        for logger in self._loggers:
-            logger.stop()
-        self._loggers = []
+        for log in self._logs:
+            try:
+                log.close()
+            except Exception as exc:
+                self.result.errors.append(f"bus log {log.path.name}: {exc}")
+        self._logs = []
+
+
+class _SensorFeed:
+    """The plant's sensor output plus the bench's offset (the ft_bias_step fault)."""
+
+    def __init__(self, sensor: Any, offset: np.ndarray) -> None:
+        self.sensor = sensor
+        self.offset = offset
+
+    def set_true_wrench(self, fx: float, fy: float, fz: float, tx: float, ty: float,
+                        tz: float) -> None:
+        o = self.offset
+        self.sensor.set_true_wrench(fx + o[0], fy + o[1], fz + o[2], tx + o[3], ty + o[4],
+                                    tz + o[5])
 
 
 def start_pose_topology(topology: Topology, joints: Sequence[float]) -> Topology:

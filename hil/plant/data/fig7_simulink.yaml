@@ -12,7 +12,7 @@ docking:
   gravity: 9.81
   adapter_damping: 0.0
   effector_length: 0.5
-  sensor_axes: tool
+  sensor_axes: flipped            # as controller_sra7.yaml's ft section expects
   sensor_roll_deg: 0.0
   capture_radius: 0.05
   capture_axial: 0.3

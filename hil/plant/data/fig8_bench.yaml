@@ -18,7 +18,7 @@ docking:
   gravity: 9.81
   adapter_damping: 0.0
   effector_length: 0.5
-  sensor_axes: tool               # or flipped (docs/plant.md "Frames and signs")
+  sensor_axes: flipped   # what controller_sra7.yaml ft expects (docs/plant.md)
   sensor_roll_deg: 0.0
   capture_radius: 0.05
   capture_axial: 0.3
