@@ -26,6 +26,7 @@ What one run does (docs/harness.md):
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -229,6 +230,19 @@ class Bench:
         while (remaining := deadline - time.perf_counter()) > 0:
             self.arm.loop.poll(min(remaining, 0.05))
 
+    def release_faults(self) -> None:
+        """Undo every fault still acting: frame rules, silenced heartbeats, sensor dropout,
+        blocked joints, the bias offset (the timeline's `release`)."""
+        assert self.arm is not None
+        for injector in self.faults.values():
+            injector.clear()
+        for node in self.arm.nodes.values():
+            node.silence_heartbeat(False)
+        self.arm.sensors["tool"].inject_dropout(False)
+        for drive in self.arm.drives:
+            drive.block_joint(False)
+        self.wrench_offset[:] = 0.0
+
     def enable_capture(self) -> None:
         self._armed = True
 
@@ -292,6 +306,17 @@ class Bench:
         )
         self.result.controller_argv = self.controller.argv
         self.controller.start()
+        threading.Thread(target=self._watch_controller, name="bench-controller-watch",
+                         daemon=True).start()
+
+    def _watch_controller(self) -> None:
+        """When the controller exits, stop a lockstep wait for its answer at once."""
+        process = self.controller.process if self.controller is not None else None
+        if process is None:
+            return
+        process.wait()
+        if self.arm is not None:
+            self.arm.loop.stop()
 
     # -- phases ------------------------------------------------------------------------------
 
@@ -319,6 +344,9 @@ class Bench:
             arm.run_lockstep(expected=ExpectedResponses(frozenset()), until=started,
                              timeout_s=LOCKSTEP_TIMEOUT_S, quiet_s=BOOT_QUIET_S)
         self.result.boot_wall_s = time.perf_counter() - t0
+        if self._start_sync is None:
+            started()  # raises: the controller died or timed out
+            raise BenchError("the bench stopped before the controller started its cycles")
         self.event("control_start")
 
     def _control_phase(self) -> None:
@@ -333,6 +361,7 @@ class Bench:
             result = arm.run_lockstep(expected=expected, until=self._should_stop,
                                       timeout_s=LOCKSTEP_TIMEOUT_S)
             self.result.lockstep_timeouts = result.timeouts
+            self._should_stop()  # records why, when the watcher stopped the loop
         self.result.control_wall_s = time.perf_counter() - t0 - self._frozen_wall_s
         self.result.bench_s = self.control_time
 

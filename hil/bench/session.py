@@ -1,0 +1,207 @@
+"""One scenario, start to finish: scenario file → bench run → measurements → record and plot.
+
+`run_scenario` is what `hil run`, `hil accept` and the pytest plugin call. The record is
+written at the start (verdict ABORTED) and again at the end in a `finally`, so a crash or
+Ctrl-C still leaves record.json, the bus logs and the controller's logs in the directory.
+
+What the scenario does not say is derived from the plant file (docs/harness.md): the
+drives start at its start pose, which is also the controller's pre-dock pose (the paper's
+runs start at the pre-dock pose); the controller's docking numbers (L0 = effector length +
+start height, v, seat travel = start height, delay estimate = queue depth × period) and
+the Maestro queue depth (comm_delay_s / period) follow the plant's set-up. The scenario's
+controller overrides come last.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from hil.bench.actions import fault_action
+from hil.bench.controller_config import deep_merge, derive_controller_config
+from hil.bench.runner import (
+    Bench,
+    BenchResult,
+    BenchSettings,
+    TimedAction,
+    start_pose_topology,
+    with_queue_depth,
+)
+from hil.plant.docking import DockingParameters
+from hil.plant.reference import ReferenceRun, load_reference_run
+from hil.scenario import (
+    ControllerInfo,
+    EventLog,
+    RecordWriter,
+    RunRecord,
+    Scenario,
+    Series,
+    Timing,
+    evaluate_all,
+    outcome,
+)
+from hil.scenario.events import Event
+from hil.topology import Topology, load_topology
+
+Progress = Callable[[str], None]
+
+
+def plant_controller_overrides(ref: ReferenceRun, docking: DockingParameters,
+                               queue_depth: int, period_s: float) -> dict[str, Any]:
+    """The controller settings a plant set-up implies (module docstring)."""
+    return {
+        "sync": {"period": period_s},
+        "docking": {
+            "pre_dock_joints": [float(a) for a in ref.start_joint_angles],
+            "lever_arm_initial": docking.effector_length + ref.start_height,
+            "tighten_speed": docking.tighten_speed,
+            "seat_travel": ref.start_height + docking.latch_depth,
+        },
+        "delays": {"communication": queue_depth * period_s},
+    }
+
+
+def _timeline(scenario: Scenario) -> list[TimedAction]:
+    items: list[TimedAction] = []
+    for entry in scenario.timeline:
+        label = entry.fault if entry.action == "fault" and entry.fault else entry.action
+        action = (fault_action(entry.fault, dict(entry.args))
+                  if entry.action == "fault" and entry.fault else _release)
+        at = entry.at
+        items.append(TimedAction(
+            label=label,
+            action=action,
+            time_s=at.time if at.kind == "time" else None,
+            cycle=at.cycle if at.kind == "cycle" else None,
+            event=at.event if at.kind == "event" else None,
+            offset_s=at.offset if at.kind == "event" else 0.0,
+        ))
+    return items
+
+
+def _release(bench: Bench) -> None:
+    bench.release_faults()
+
+
+def build_settings(scenario: Scenario, directory: Path,
+                   mode: str | None = None) -> tuple[BenchSettings, ReferenceRun, Topology]:
+    ref = load_reference_run(scenario.plant_path())
+    docking = DockingParameters.from_mapping(
+        deep_merge(ref.docking.to_mapping(), dict(scenario.bench.plant_overrides)),
+        f"{scenario.label}: bench.plant_overrides",
+    )
+    topology = load_topology(scenario.topology_path()).with_seed(scenario.bench.seed)
+    period_s = topology.sync_period_us * 1e-6
+    depth = scenario.bench.queue_depth
+    if depth is None:
+        depth = round(ref.comm_delay_s / period_s)
+    topology = start_pose_topology(with_queue_depth(topology, depth), ref.start_joint_angles)
+    overrides = deep_merge(plant_controller_overrides(ref, docking, depth, period_s),
+                           _plain(scenario.controller.overrides))
+    config = derive_controller_config(directory / "controller.yaml", overrides,
+                                      scenario.controller_config_path())
+    stop = scenario.stop
+    settings = BenchSettings(
+        name=scenario.name,
+        topology=topology,
+        docking=docking,
+        start_joints=ref.start_joint_angles,
+        controller_config=config,
+        controller_argv=list(scenario.controller.argv) if scenario.controller.argv else None,
+        mode=mode or scenario.bench.mode,
+        duration_s=scenario.bench.duration,
+        stop_on=stop.on,
+        stop_event=stop.event,
+        stop_after_s=stop.after,
+        timeline=_timeline(scenario),
+        frame_loss_seed=scenario.bench.seed,
+    )
+    return settings, ref, topology
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _series(result: BenchResult) -> Series:
+    series = Series()
+    for row in result.rows:
+        series.append(row)
+    return series
+
+
+def _events(result: BenchResult) -> EventLog:
+    return EventLog(Event(e.name, e.t, e.cycle, e.detail) for e in result.events)
+
+
+def run_scenario(
+    scenario: Scenario,
+    directory: str | Path,
+    *,
+    mode: str | None = None,
+    progress: Progress | None = None,
+    plot: bool = True,
+) -> RunRecord:
+    """Run one (expanded) scenario into `directory`; the record is returned and written."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    writer = RecordWriter(out)
+    record = RunRecord(scenario=scenario.to_mapping(), seeds={"bench": scenario.bench.seed})
+    writer.write(record)
+    say = progress or (lambda _text: None)
+    t0 = time.perf_counter()
+    result: BenchResult | None = None
+    try:
+        settings, _ref, _topology = build_settings(scenario, out, mode)
+        record.notes.append(f"mode {settings.mode}; Maestro queue depth "
+                            f"{settings.topology.queue_depth} cycles")
+        say(f"{scenario.name}: bench up, controller starting ({settings.mode})")
+        result = Bench(settings, out).run()
+        series, events = _series(result), _events(result)
+        record.series_path = writer.write_series(series)
+        record.events = list(events)
+        record.bus_logs = {name: path.name for name, path in result.bus_logs.items()}
+        record.controller = ControllerInfo(result.controller_argv, result.controller_exit,
+                                           result.controller_stderr)
+        record.measurements = evaluate_all(scenario.measurements, series, events)
+        record.notes += result.errors
+        if result.interrupted:
+            record.verdict = "ABORTED"
+        elif result.errors or not result.rows:
+            record.verdict = "ERROR"
+        else:
+            record.verdict = outcome(record.measurements)
+        if plot and len(series):
+            from hil.scenario.plots import plot_run
+
+            plot_run(series, events, record.measurements, scenario.measurements,
+                     out / "plot.png", title=scenario.name)
+        say(f"{scenario.name}: {record.verdict}")
+    except KeyboardInterrupt:
+        record.verdict = "ABORTED"
+        record.notes.append("interrupted (Ctrl-C)")
+        raise
+    except Exception as exc:
+        record.verdict = "ERROR"
+        record.notes.append(f"{type(exc).__name__}: {exc}")
+    finally:
+        wall = time.perf_counter() - t0
+        bench_s = result.bench_s if result is not None else None
+        control_wall = result.control_wall_s if result is not None else 0.0
+        record.timing = Timing(
+            wall_s=wall,
+            bench_s=bench_s,
+            realtime_factor=(bench_s / control_wall) if bench_s and control_wall else None,
+            lockstep_timeouts=result.lockstep_timeouts if result is not None else 0,
+        )
+        from hil.scenario.record import now_iso
+
+        record.finished = now_iso()
+        writer.write(record)
+    return record
