@@ -39,6 +39,7 @@ import numpy as np
 from hil.assembly import EmulatedArm, build_emulated_arm
 from hil.bench.buslog import BusLog
 from hil.bench.controller_process import ControllerProcess, default_argv
+from hil.canopen.busconfig import BusConfig
 from hil.canopen.faults import FaultInjector, FaultRule
 from hil.canopen.hub import Direction
 from hil.canopen.loop import ExpectedResponses
@@ -92,6 +93,13 @@ class BenchSettings:
     timeline: Sequence[TimedAction] = ()
     log_suffix: str = ".blf"
     frame_loss_seed: int = 0
+    # A bench for someone else's controller (hil bench): the host bus on this python-can
+    # bus (e.g. socketcan vcan0) instead of a bridge, and no controller process started.
+    host_bus: BusConfig | None = None
+    start_controller: bool = True
+    # Called with the assembled bench before the controller starts (e.g. a live view's
+    # taps); runs in the caller's thread.
+    on_ready: Callable[[Bench], None] | None = None
 
 
 @dataclass
@@ -260,7 +268,10 @@ class Bench:
         s = self.settings
         self.directory.mkdir(parents=True, exist_ok=True)
         try:
-            self.arm = build_emulated_arm(s.topology, bridge=True)
+            if s.host_bus is not None:
+                self.arm = build_emulated_arm(s.topology, host_bus_config=s.host_bus)
+            else:
+                self.arm = build_emulated_arm(s.topology, bridge=True)
         except Exception as exc:
             raise BenchError(f"the emulated arm did not come up: {exc}") from exc
         arm = self.arm
@@ -295,8 +306,14 @@ class Bench:
             self._start_sync = self.arm.sync_hub.sync_count
 
     def _start_controller(self) -> None:
-        assert self.arm is not None and self.arm.bridge is not None
+        assert self.arm is not None
         s = self.settings
+        if s.on_ready is not None:
+            s.on_ready(self)
+        if not s.start_controller:
+            return
+        if self.arm.bridge is None:
+            raise BenchError("a bench that starts the controller serves its bus on a bridge")
         argv = list(s.controller_argv) if s.controller_argv else default_argv()
         bus = {"interface": "remote", "channel": self.arm.bridge.url}
         self.controller = ControllerProcess(
@@ -321,14 +338,18 @@ class Bench:
     # -- phases ------------------------------------------------------------------------------
 
     def _boot_phase(self) -> None:
-        assert self.arm is not None and self.controller is not None
+        assert self.arm is not None
         t0 = time.perf_counter()
         deadline = t0 + BOOT_TIMEOUT_S
         arm, controller = self.arm, self.controller
+        if controller is None and self.settings.start_controller:
+            raise BenchError("the controller was not started")
 
         def started() -> bool:
-            if self._start_sync is not None:
+            if self._start_sync is not None or self._stop_requested:
                 return True
+            if controller is None:
+                return False  # someone else's controller: wait for it (or a stop)
             if not controller.running:
                 raise BenchError(self._died("during its boot"))
             if time.perf_counter() > deadline:
@@ -344,13 +365,13 @@ class Bench:
             arm.run_lockstep(expected=ExpectedResponses(frozenset()), until=started,
                              timeout_s=LOCKSTEP_TIMEOUT_S, quiet_s=BOOT_QUIET_S)
         self.result.boot_wall_s = time.perf_counter() - t0
-        if self._start_sync is None:
+        if self._start_sync is None and not self._stop_requested:
             started()  # raises: the controller died or timed out
             raise BenchError("the bench stopped before the controller started its cycles")
         self.event("control_start")
 
     def _control_phase(self) -> None:
-        assert self.arm is not None and self.controller is not None
+        assert self.arm is not None
         arm = self.arm
         t0 = time.perf_counter()
         if self.settings.mode == "realtime":
@@ -375,13 +396,16 @@ class Bench:
             self.arm.loop.poll(0.01)
         return set(self._controller_cob_ids)
 
+    def request_stop(self, why: str = "stop requested") -> None:
+        """End the run at the next SYNC (any thread)."""
+        self._stop_requested = why
+
     def _should_stop(self) -> bool:
         s = self.settings
         controller = self.controller
-        assert controller is not None
         if self._stop_requested:
             return True
-        if not controller.running:
+        if controller is not None and not controller.running:
             self.event("controller_exit", f"exit code {controller.returncode}")
             self._stop_requested = "controller_exit"
             return True
