@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 
 # Subcommand modules; each exposes register(subparsers) that adds a parser with func set.
-COMMAND_MODULES: tuple[str, ...] = ("bridge", "device", "monitor")
+COMMAND_MODULES: tuple[str, ...] = ("bench", "bridge", "device", "monitor", "run", "accept")
 
 EXIT_USAGE = 2
 

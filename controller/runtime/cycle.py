@@ -47,7 +47,7 @@ CW_QUICK_STOP = 0x0002
 FOLLOWING_ERROR_EMCY = 0x8611
 HOLD = "hold"  # the state name of the compliant hold (no docking sequence)
 # Statusword states that mean an axis has stopped after a quick stop (SPEC §5 table).
-STOPPED_STATES = ((0x6F, 0x07), (0x4F, 0x40), (0x4F, 0x08), (0x4F, 0x0F))
+STOPPED_STATES = ((0x6F, 0x07), (0x4F, 0x40), (0x4F, 0x00), (0x4F, 0x08), (0x4F, 0x0F))
 
 
 def warm_up(config: ControllerConfig) -> None:
@@ -59,7 +59,8 @@ def warm_up(config: ControllerConfig) -> None:
 
 
 def axis_stopped(statusword: int) -> bool:
-    """Quick stop active, switch on disabled, fault or fault reaction: not moving on command."""
+    """Quick stop active, switch on disabled, not ready to switch on (e.g. a Maestro axis
+    after a reset), fault or fault reaction: not moving on command."""
     return any(statusword & mask == value for mask, value in STOPPED_STATES)
 
 

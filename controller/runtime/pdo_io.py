@@ -84,6 +84,9 @@ class CyclicIo:
 
     def start(self) -> None:
         for cob_id in self._names:
+            # canopen's own PdoMap subscribed at boot and would decode every frame again
+            for callback in list(self.network.subscribers.get(cob_id, [])):
+                self.network.unsubscribe(cob_id, callback)
             self.network.subscribe(cob_id, self._on_tpdo)
         self._subscribed = True
 
@@ -97,7 +100,8 @@ class CyclicIo:
         cycle = self.watch.cycle
         with self._arrived:
             self._frames[can_id] = (cycle, bytes(data))
-            self._arrived.notify_all()
+            if self._complete(cycle):  # wake the loop once per cycle, not once per frame
+                self._arrived.notify_all()
 
     # -- one cycle ---------------------------------------------------------------------------
 

@@ -55,7 +55,8 @@ BOOT_TIMEOUT_S = 60.0  # s of wall clock for the controller to start its cycles
 LOCKSTEP_TIMEOUT_S = 2.0  # s of wall clock to wait for one cycle's responses
 RPDO_BASES = (0x200, 0x300, 0x400, 0x500)
 QUICK_STOP_MASK, QUICK_STOP_VALUE = 0x86, 0x02
-STOPPED = ((0x6F, 0x07), (0x4F, 0x40), (0x4F, 0x08), (0x4F, 0x0F))
+# quick stop active, switch on disabled, not ready to switch on, fault, fault reaction
+STOPPED = ((0x6F, 0x07), (0x4F, 0x40), (0x4F, 0x00), (0x4F, 0x08), (0x4F, 0x0F))
 AXIS_STRIDE = 0x800
 
 
@@ -100,6 +101,10 @@ class BenchSettings:
     # Called with the assembled bench before the controller starts (e.g. a live view's
     # taps); runs in the caller's thread.
     on_ready: Callable[[Bench], None] | None = None
+    # The docking mechanism's interlock: once every axis is quick-stopped (the safe_stop
+    # event) the reel stops pulling, as a real mechanism told by the same bus would.
+    reel_interlock: bool = True
+    after_exit_s: float = 1.0  # s of SYNC time the bench goes on after the controller exits
 
 
 @dataclass
@@ -234,9 +239,7 @@ class Bench:
         frames are still dispatched, nothing is scheduled."""
         assert self.arm is not None
         self._frozen_wall_s += seconds
-        deadline = time.perf_counter() + seconds
-        while (remaining := deadline - time.perf_counter()) > 0:
-            self.arm.loop.poll(min(remaining, 0.05))
+        self.arm.loop.hold(seconds)
 
     def release_faults(self) -> None:
         """Undo every fault still acting: frame rules, silenced heartbeats, sensor dropout,
@@ -378,13 +381,33 @@ class Bench:
             while not self._should_stop():
                 time.sleep(0.01)
         else:
-            expected = arm.expected_responses(self._rpdo_ids & frozenset(self._cob_ids()))
+            # Only the controller's set-points: the devices' TPDOs go out within the SYNC
+            # step itself, and a frame the bench drops on purpose would never come.
+            expected = ExpectedResponses(self._rpdo_ids & frozenset(self._cob_ids()))
             result = arm.run_lockstep(expected=expected, until=self._should_stop,
                                       timeout_s=LOCKSTEP_TIMEOUT_S)
             self.result.lockstep_timeouts = result.timeouts
             self._should_stop()  # records why, when the watcher stopped the loop
         self.result.control_wall_s = time.perf_counter() - t0 - self._frozen_wall_s
         self.result.bench_s = self.control_time
+        if self._stop_requested == "controller_exit" and self.settings.after_exit_s > 0:
+            self._after_exit()
+        arm.loop.poll(0.0)  # the rows still queued
+
+    def _after_exit(self) -> None:
+        """Go on for `after_exit_s` without the controller: what the arm does on its own
+        (the Maestros' reaction to the lost master heartbeat, a quick stop still queued in
+        their RPDOs, the contact force afterwards) is part of the run."""
+        assert self.arm is not None
+        arm = self.arm
+        cycles = max(1, round(self.settings.after_exit_s / self._period_s))
+        if self.settings.mode == "realtime":
+            end = arm.sync_hub.sync_count + cycles
+            while arm.sync_hub.sync_count < end:
+                time.sleep(0.01)
+        else:
+            arm.run_lockstep(cycles=cycles, expected=ExpectedResponses(),
+                             timeout_s=LOCKSTEP_TIMEOUT_S)
 
     def _cob_ids(self) -> set[int]:
         """The controller's RPDO COB-IDs: one per configured axis (what its first cycle
@@ -458,8 +481,8 @@ class Bench:
                 self.event("fault" if item.label != "release" else "release", item.label)
                 try:
                     item.action(self)
-                except BenchError as exc:
-                    self.result.errors.append(str(exc))
+                except Exception as exc:  # a broken action fails the run, once
+                    self.result.errors.append(f"timeline action {item.label}: {exc}")
             else:
                 still.append(item)
         self._pending = still
@@ -503,6 +526,8 @@ class Bench:
         if stopped_all and not self._safe_stop_seen:
             self._safe_stop_seen = True
             self.event("safe_stop")
+            if self.settings.reel_interlock:
+                world.environment.stop_reel(arm.loop.clock.now_us)
         pose = state.tool_pose
         row["tool_x"], row["tool_y"], row["tool_z"] = (float(v) for v in pose[:3, 3])
         if sample is not None:

@@ -538,6 +538,21 @@ class EmulationLoop:
         self._run_item(item)
         return True
 
+    def hold(self, seconds: float) -> None:
+        """From the loop thread (a node or bench hook): dispatch incoming items for
+        ``seconds`` of wall time without advancing the clock — bench time stands still
+        (a SYNC producer that stops) while frames from outside are still delivered."""
+        if self._owner != threading.get_ident():
+            raise RuntimeError("hold() is for the loop thread; use call() from elsewhere")
+        get = self.inbox.get
+        deadline = time.perf_counter() + seconds
+        while (remaining := deadline - time.perf_counter()) > 0 and not self._stopping:
+            try:
+                item = get(timeout=remaining)
+            except queue.Empty:
+                return
+            self._run_item(item)
+
     def _await_quiet(self, quiet_s: float) -> None:
         """Dispatch items until none arrives for ``quiet_s`` (or stop())."""
         get = self.inbox.get

@@ -442,6 +442,11 @@ class DockingEnvironment:
         self._latched = False
         self._cable.detach()
 
+    def stop_reel(self, now_us: int) -> None:
+        """Stop pulling the cable in at ``now_us`` (the free length is held): the docking
+        mechanism's interlock when the arm makes a safe stop."""
+        self._cable.stop(now_us)
+
     @property
     def captured(self) -> bool:
         return self._captured
