@@ -15,17 +15,21 @@ from pathlib import Path
 
 import can
 
+from hil.canopen.busload import frame_bits
 from hil.canopen.hub import Direction, FrameHub
 
 _STOP = object()
 
 
 class BusLog:
-    """One bus's log: `attach` to its hub, `close` when the run ends."""
+    """One bus's log: `attach` to its hub, `close` when the run ends. It also keeps each
+    frame's exact bit count (stuff bits included, hil/canopen/busload.py) with its bench
+    time, from which the bench derives the bus load of every cycle."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.frames = 0
+        self.bits: list[tuple[float, int]] = []  # (bench time s, exact frame bits)
         self._logger = can.Logger(str(path))
         self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._write, name=f"buslog-{path.name}",
@@ -50,9 +54,25 @@ class BusLog:
             try:
                 logger.on_message_received(msg)  # type: ignore[arg-type]
                 self.frames += 1
+                self.bits.append((msg.timestamp, frame_bits(msg)))  # type: ignore[attr-defined]
             except Exception as exc:  # a full disk: keep the first error, stop writing
                 self.error = exc
                 return
+
+    def load_per_cycle(self, starts: list[float], period: float, bitrate: int) -> list[float]:
+        """Bus load in % of `bitrate` over [start, start + period) for each start (s)."""
+        import bisect
+
+        times = [t for t, _ in self.bits]
+        cumulative = [0]
+        for _, b in self.bits:
+            cumulative.append(cumulative[-1] + b)
+        out = []
+        for start in starts:
+            i = bisect.bisect_left(times, start - 1e-9)
+            j = bisect.bisect_left(times, start + period - 1e-9)
+            out.append(100.0 * (cumulative[j] - cumulative[i]) / (period * bitrate))
+        return out
 
     def close(self) -> None:
         if self._hub is not None:

@@ -280,7 +280,8 @@ class BenchSession:
         restore = _handle_sigterm(self.stop)
         reason = "quit"
         try:
-            self._thread = threading.Thread(target=self.bench.run, name="hil-bench", daemon=True)
+            self._thread = threading.Thread(target=self._run_bench, name="hil-bench",
+                                            daemon=True)
             self._thread.start()
             try:
                 if not self._wait_ready():
@@ -295,6 +296,14 @@ class BenchSession:
         finally:
             if restore is not None:
                 restore()
+
+    def _run_bench(self) -> None:
+        """Bench thread: `Bench.run` (which closes everything and completes the logs in its
+        own `finally`); an exception it lets through becomes one error of the result."""
+        try:
+            self.bench.run()
+        except Exception as exc:
+            self.bench.result.errors.append(f"bench: {type(exc).__name__}: {exc}")
 
     def _wait_ready(self) -> bool:
         """Until the bench is up and its loop runs; False if the bench ended first."""

@@ -167,6 +167,8 @@ class Bench:
         self._logs: list[BusLog] = []
         self._period_s = settings.topology.sync_period_us * 1e-6
         self._start_sync: int | None = None  # host SYNC count at the control start
+        self._start_us: int | None = None  # bench time of that SYNC
+        self._sync_us = 0
         self._armed = False
         self._pending = list(settings.timeline)
         self._rpdo_ids: frozenset[int] = frozenset()
@@ -307,6 +309,7 @@ class Bench:
         self._controller_cob_ids.add(msg.arbitration_id)
         if self._start_sync is None and self.arm is not None:
             self._start_sync = self.arm.sync_hub.sync_count
+            self._start_us = self._sync_us
 
     def _start_controller(self) -> None:
         assert self.arm is not None
@@ -447,7 +450,10 @@ class Bench:
     # -- each host SYNC (loop thread) --------------------------------------------------------
 
     def _on_host_sync(self) -> None:
-        if self._start_sync is None or self.arm is None or self.world is None:
+        if self.arm is None or self.world is None:
+            return
+        if self._start_sync is None:
+            self._sync_us = self.arm.loop.clock.now_us  # the latest SYNC's bench time
             return
         t = self.control_time
         if not self._armed and t >= self.settings.capture_at_s - 1e-9:
@@ -593,7 +599,18 @@ class Bench:
                 log.close()
             except Exception as exc:
                 self.result.errors.append(f"bus log {log.path.name}: {exc}")
+        self._add_bus_load()
         self._logs = []
+
+    def _add_bus_load(self) -> None:
+        """Columns load_<bus> (%): each cycle's frames at the bus's nominal bitrate."""
+        if self.arm is None or self._start_us is None or not self.result.rows:
+            return
+        starts = [self._start_us * 1e-6 + row["t"] for row in self.result.rows]
+        for name, log in zip(self.arm.hubs, self._logs, strict=True):
+            loads = log.load_per_cycle(starts, self._period_s, self.arm.bitrates[name])
+            for row, load in zip(self.result.rows, loads, strict=True):
+                row[f"load_{name}"] = load
 
 
 class _SensorFeed:

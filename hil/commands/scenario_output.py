@@ -17,8 +17,8 @@ import datetime as _dt
 import re
 import shutil
 import signal
-import textwrap
 import sys
+import textwrap
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -248,6 +248,7 @@ class Progress:
         self._t0 = time.monotonic()
         self._tick = 0
         self._drawn = False
+        self._active = False  # a run is going: the thread may draw
 
     def __enter__(self) -> Progress:
         if self.tty:
@@ -276,6 +277,7 @@ class Progress:
             self._index, self._total = index, total
             self._text = f"{name}: preparing"
             self._t0 = time.monotonic()
+            self._active = True
             self._draw()
 
     def phase(self, text: str) -> None:
@@ -291,6 +293,7 @@ class Progress:
         """A run ended: one permanent line with its verdict and wall time."""
         wall = time.monotonic() - self._t0
         with self._lock:
+            self._active = False
             self._clear()
             if self.enabled:
                 self._write(f"{self._prefix()} {record.name}: {record.verdict} "
@@ -308,7 +311,7 @@ class Progress:
                 self._draw()
 
     def _draw(self) -> None:
-        if not self.tty or self._total == 0:
+        if not self.tty or not self._active:
             return
         spin = self.SPINNER[self._tick % len(self.SPINNER)]
         bar = ""

@@ -1,0 +1,47 @@
+# Lateral and angular misalignment inside the capture envelope (paper law, Fig. 8 run).
+name: misalignment
+description: >
+  The adapter sits 8 mm off the effector axis and tilted 1.5 degrees about its x axis
+  (envelope: 50 mm, 5 degrees; the latch needs 10 mm and 2 degrees). The capture
+  mechanism's lateral and tilt springs push back; the arm's admittance (K 1000 N/mm
+  laterally) yields a little and the docking must still latch with the contact force
+  well under the lift-off weight.
+bench:
+  plant: fig8_bench
+  duration: 120.0
+  plant_overrides:
+    adapter_position: [-0.746, 6.409872782744, -0.7]
+    adapter_rpy_deg: [1.5, 0.0, 180.0]
+controller:
+  overrides:
+    control: {law: paper}
+    docking: {settle_time: 20.0}
+stop: {on: controller_exit}
+measurements:
+  - name: capture_to_latch
+    kind: time_between
+    from_event: capture
+    to_event: latch
+    unit: s
+    limits: {high: 70.0}
+    description: the pull-in takes 50 s at 4 mm/s; the latch must follow
+  - name: peak_force
+    kind: max
+    signal: contact_fz
+    window: {from: {event: capture}, to: end}
+    unit: N
+    limits: {high: 1200.0}
+    reference: 340.0
+  - name: peak_lateral_force
+    kind: max_abs
+    signal: contact_fx
+    window: {from: {event: capture}, to: end}
+    unit: N
+    limits: {high: 200.0}
+    description: 8 mm on the 10 N/mm lateral spring is 80 N; well under 200 N
+  - name: final_lateral_offset
+    kind: final
+    signal: lateral_offset
+    unit: m
+    limits: {high: 0.01}
+    description: inside the latch tolerance
