@@ -215,6 +215,7 @@ class FtSensorModel:
         self._true: Wrench = (0.0,) * 6  # type: ignore[assignment]
         self._walk = [0.0] * 6
         self._last_t_us: int | None = None
+        self._t0_us = 0  # origin of the linear drift
         self.reset()
 
     # -- inputs ----------------------------------------------------------------------
@@ -273,9 +274,18 @@ class FtSensorModel:
         self._tau: float | None = None
         self.last: FtSample | None = None
 
+    def restart_physics(self, t_us: int) -> None:
+        """Start the generator (from the seed), the random walk and the drift's time base
+        over at bench time ``t_us``: a bench that lets a controller boot for however long it
+        takes makes every run identical from its control start on."""
+        self._rng = np.random.Generator(np.random.PCG64(self.params.seed))
+        self._walk = [0.0] * 6
+        self._t0_us = int(t_us)
+        self._last_t_us = None
+
     def bias(self, t_us: int) -> Wrench:
         """The zero drift F_b at bench time ``t_us`` (offset + rate·t + random walk so far)."""
-        t_s = t_us * 1e-6
+        t_s = (t_us - self._t0_us) * 1e-6
         p = self.params
         return tuple(  # type: ignore[return-value]
             o + r * t_s + w

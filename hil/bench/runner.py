@@ -58,6 +58,7 @@ QUICK_STOP_MASK, QUICK_STOP_VALUE = 0x86, 0x02
 # quick stop active, switch on disabled, not ready to switch on, fault, fault reaction
 STOPPED = ((0x6F, 0x07), (0x4F, 0x40), (0x4F, 0x00), (0x4F, 0x08), (0x4F, 0x0F))
 AXIS_STRIDE = 0x800
+LOAD_WINDOW_CYCLES = 2
 
 
 class BenchError(RuntimeError):
@@ -169,6 +170,7 @@ class Bench:
         self._start_sync: int | None = None  # host SYNC count at the control start
         self._start_us: int | None = None  # bench time of that SYNC
         self._sync_us = 0
+        self._heard_controller = False
         self._armed = False
         self._pending = list(settings.timeline)
         self._rpdo_ids: frozenset[int] = frozenset()
@@ -304,12 +306,17 @@ class Bench:
 
     def _control_tap(self, msg: can.Message, direction: Direction) -> None:
         """Frames of the host bus: the controller's RPDOs mark the control start."""
-        if direction == "tx" or msg.arbitration_id not in self._rpdo_ids:
+        if direction == "tx":
+            return
+        self._heard_controller = True
+        if msg.arbitration_id not in self._rpdo_ids:
             return
         self._controller_cob_ids.add(msg.arbitration_id)
         if self._start_sync is None and self.arm is not None:
             self._start_sync = self.arm.sync_hub.sync_count
             self._start_us = self._sync_us
+            for sensor in self.arm.sensors.values():  # identical runs from here on
+                sensor.model.restart_physics(self.arm.loop.clock.now_us)
 
     def _start_controller(self) -> None:
         assert self.arm is not None
@@ -368,6 +375,10 @@ class Bench:
             while not started():
                 time.sleep(0.01)
         else:
+            # Bench time stands still until the controller's first frame (its start-up
+            # takes however long it takes); from then on a SYNC each time it is quiet.
+            while not self._heard_controller and not started():
+                arm.loop.poll(0.01)
             arm.run_lockstep(expected=ExpectedResponses(frozenset()), until=started,
                              timeout_s=LOCKSTEP_TIMEOUT_S, quiet_s=BOOT_QUIET_S)
         self.result.boot_wall_s = time.perf_counter() - t0
@@ -603,12 +614,16 @@ class Bench:
         self._logs = []
 
     def _add_bus_load(self) -> None:
-        """Columns load_<bus> (%): each cycle's frames at the bus's nominal bitrate."""
+        """Columns load_<bus> (%): the frames of the last LOAD_WINDOW_CYCLES cycles at the
+        bus's nominal bitrate. Two cycles = 100 ms, the heartbeat period: every periodic
+        frame is counted once whatever its phase against the cycle."""
         if self.arm is None or self._start_us is None or not self.result.rows:
             return
-        starts = [self._start_us * 1e-6 + row["t"] for row in self.result.rows]
+        window = LOAD_WINDOW_CYCLES * self._period_s
+        starts = [self._start_us * 1e-6 + row["t"] + self._period_s - window
+                  for row in self.result.rows]
         for name, log in zip(self.arm.hubs, self._logs, strict=True):
-            loads = log.load_per_cycle(starts, self._period_s, self.arm.bitrates[name])
+            loads = log.load_per_cycle(starts, window, self.arm.bitrates[name])
             for row, load in zip(self.result.rows, loads, strict=True):
                 row[f"load_{name}"] = load
 

@@ -225,6 +225,11 @@ def comparable(record_dict: Mapping[str, Any]) -> dict[str, Any]:
     if isinstance(timing, dict):
         for key in _WALL_CLOCK_TIMING:
             timing.pop(key, None)
+    controller = out.get("controller")
+    if isinstance(controller, dict):
+        # the run directory and the bridge's ephemeral port are in the argv and messages
+        controller.pop("argv", None)
+        controller.pop("stderr_tail", None)
     return out
 
 
