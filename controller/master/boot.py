@@ -11,7 +11,8 @@ configured name, so a wrong cable or a dead sensor is found before anything move
 3. heartbeat producer 0x1017 on every node, heartbeat consumer 0x1016:1 watching this
    controller's heartbeat (which `HeartbeatProducer` starts sending before the nodes are
    told to watch it), 0x1006 of the SYNC producer against `sync.period`, the PDO mappings
-   the run loop relies on (read back and rewritten only when they differ), 0x6060+off = 7
+   the run loop relies on (read back and rewritten only when they differ; the TPDOs of an
+   F/T sensor other than the control sensor are switched off), 0x6060+off = 7
    (interpolated position) on every configured axis;
 4. NMT start of every node, then each axis through shutdown → switch on → enable
    operation (controlword 0x06, 0x07, 0x0F by SDO), each step checked on the statusword
@@ -343,9 +344,13 @@ class Master:
                 self._ensure_pdo(node, "rpdo", axis.axis,
                                  [(i + off, s) for i, s in MAESTRO_RPDO])
                 self._write(node, 0x6060 + off, 0, IP_MODE, f"axis {axis.axis} mode")
-        elif node.kind == "ft_sensor":
+        elif node.kind == "ft_sensor" and node.name == self.config.ft.sensor:
             for number, entries in FT_TPDOS.items():
                 self._ensure_pdo(node, "tpdo", number, list(entries))
+        elif node.kind == "ft_sensor":
+            # Watched (heartbeat, EMCY) but not read: its samples would only load the bus.
+            for number in FT_TPDOS:
+                self._disable_pdo(node, "tpdo", number)
 
     def check_sync_period(self) -> int:
         """0x1006 of the SYNC producer = sync.period (µs); 0 (unset) is written. Returns µs."""
@@ -507,6 +512,18 @@ class Master:
             raise BootError(
                 f"{_where(node)}: {what}: 0x{index:04X}:{sub} is not in {node.eds.name}"
             ) from exc
+
+    def _disable_pdo(self, node: NodeConfig, kind: str, number: int) -> None:
+        """Mark PDO `number` invalid (COB-ID bit 31) unless it already is."""
+        remote = self.nodes[node.name]
+        pdo = (remote.tpdo if kind == "tpdo" else remote.rpdo)[number]
+        try:
+            self._retry(lambda: pdo.read(from_od=False))
+            if pdo.enabled:
+                pdo.enabled = False
+                pdo.save()
+        except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as exc:
+            raise BootError(f"{_where(node)}: disabling {kind.upper()}{number}: {exc}") from exc
 
     def _ensure_pdo(
         self, node: NodeConfig, kind: str, number: int, entries: list[tuple[int, int]]
