@@ -6,6 +6,8 @@ the run record from a fixture::
 
     import pytest
 
+    from hil.pytest_plugin import verdict_summary
+
     @pytest.mark.hil
     @pytest.mark.hil_scenario("fig8_paper")
     def test_fig8(hil_record):
@@ -44,22 +46,27 @@ Scenario), ``hil_run_scenario`` (run any scenario into the test's directory), ``
 none). Each run adds JUnit properties ``<scenario>.<measurement>`` = ``value unit [low,
 high] VERDICT`` and ``<scenario>.verdict`` (``--junitxml``), and with pytest-html
 (``--html``) the run's plot and a link to its record.json (its text when the directory is
-deleted by the keep policy). The fixtures do not fail a test on a non-PASS verdict: the
-test asserts what it means (``verdict_summary`` says what went wrong).
+deleted by the keep policy). The properties are the test's ``user_properties`` (what
+``record_property`` adds); the xunit2 schema has no testcase properties, so a CI that
+validates it wants ``-o junit_family=legacy``. The fixtures do not fail a test on a
+non-PASS verdict: the test asserts what it means (``verdict_summary`` says what went wrong).
 
 Parallel and distributed runs (pytest-xdist): every bench owns its buses (ephemeral bridge
 ports, unique virtual channel names), and the run directories are per test and per worker,
 so workers share nothing but ``--hil-log-dir``::
 
     pytest -n 4 --dist loadfile                  # 4 local workers, one test file each
-    pytest -d --tx ssh=user@rig1//python=python3 --tx ssh=user@rig2//python=python3 \\
-        --rsyncdir hil --rsyncdir controller --rsyncdir drives --rsyncdir sensor \\
-        --rsyncdir tests --dist loadfile tests/hil
+    pytest --dist loadfile --tx 2*ssh=user@rig1//python=python3 \\
+        --tx ssh=user@rig2//python=python3 --rsyncdir hil --rsyncdir controller \\
+        --rsyncdir drives --rsyncdir sensor --rsyncdir tests tests
 
-On remote machines the package's dependencies must already be installed (``pip install
--e '.[test]'``), and a relative ``--hil-log-dir`` is relative to each worker's directory:
-collect the artefacts from there (``--hil-keep failed`` keeps that small). Realtime runs
-need a quiet machine: run them with fewer workers than cores.
+On remote machines the dependencies must already be installed (``pip install -e
+'.[test]'`` once, same Python), the rsynced copy is what runs (xdist puts its directory
+first on the worker's sys.path), and a relative ``--hil-log-dir`` is relative to each worker's
+directory: collect the artefacts from there (``--hil-keep failed`` keeps that small).
+xdist's rsync support is deprecated (removal planned for xdist 4): the alternative is a
+checkout on each machine and ``--tx ssh=...//chdir=path/to/checkout``. Realtime runs need
+a quiet machine: give them fewer workers than cores.
 
 Tests may replace :data:`RUNNER` (a callable with the signature of
 ``hil.bench.session.run_scenario``) to exercise the plugin without a bench.
@@ -443,10 +450,15 @@ def hil_scenario(request: pytest.FixtureRequest) -> Scenario:
 
 @pytest.fixture
 def hil_run_scenario(request: pytest.FixtureRequest, hil_options: HilOptions,
-                     tmp_path: Path,
-                     record_property: Callable[[str, object], None]) -> Iterator[ScenarioRunner]:
+                     tmp_path: Path) -> Iterator[ScenarioRunner]:
     """Run scenarios into ``<log dir>/<test>/<scenario>/``; applies the keep policy after."""
     item = request.node
+
+    def record_property(name: str, value: object) -> None:
+        # What the record_property fixture does, without its warning under the default
+        # junit_family (xunit2) on every test that runs a bench.
+        item.user_properties.append((name, value))
+
     runner = ScenarioRunner(hil_options, _test_directory(hil_options, item, tmp_path),
                             record_property, near=item.path.parent)
     item.stash[_RUNS] = runner.runs

@@ -382,9 +382,13 @@ class BenchSession:
             except KeyboardInterrupt:  # a second Ctrl-C: the shutdown goes on all the same
                 continue
         result = self.bench.result
-        self._print_events()
-        self._say(f"hil bench: stopped ({reason}) after {self.bench_time():.1f} s of bench time"
-                  f"{'' if self.control_seen else '; no controller set-point seen'}")
+        if self._ready.is_set():
+            self._print_events()
+            seen = "" if self.control_seen else "; no controller set-point seen"
+            self._say(f"hil bench: stopped ({reason}) after {self.bench_time():.1f} s of bench "
+                      f"time{seen}")
+        else:
+            self._say(f"hil bench: stopped ({reason})")
         for error in result.errors:
             self._say(f"hil bench: error: {error}")
         for name, path in result.bus_logs.items():

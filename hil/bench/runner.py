@@ -246,14 +246,16 @@ class Bench:
         self.arm.loop.hold(seconds)
 
     def release_faults(self) -> None:
-        """Undo every fault still acting: frame rules, silenced heartbeats, sensor dropout,
-        blocked joints, the bias offset (the timeline's `release`)."""
+        """Undo every fault still acting: frame rules, silenced heartbeats, frozen TPDOs,
+        sensor dropouts, blocked joints, the bias offset (the timeline's `release`)."""
         assert self.arm is not None
         for injector in self.faults.values():
             injector.clear()
         for node in self.arm.nodes.values():
             node.silence_heartbeat(False)
-        self.arm.sensors["tool"].inject_dropout(False)
+            node.freeze_tpdos(False)
+        for sensor in self.arm.sensors.values():
+            sensor.inject_dropout(False)
         for drive in self.arm.drives:
             drive.block_joint(False)
         self.wrench_offset[:] = 0.0
@@ -267,7 +269,8 @@ class Bench:
 
     def after_cycles(self, cycles: int, fn: Callable[[], None]) -> None:
         """Run `fn` (loop thread) at the host SYNC `cycles` from now."""
-        self._later.append((self.control_cycle + max(1, int(cycles)), fn))
+        assert self.arm is not None
+        self._later.append((self.arm.sync_hub.sync_count + max(1, int(cycles)), fn))
 
     # -- building ----------------------------------------------------------------------------
 
@@ -361,8 +364,11 @@ class Bench:
         def started() -> bool:
             if self._start_sync is not None or self._stop_requested:
                 return True
-            if controller is None:
-                return False  # someone else's controller: wait for it (or a stop)
+            if controller is None:  # someone else's controller: wait for it, or the end
+                if arm.loop.clock.now_us * 1e-6 >= self.settings.duration_s:
+                    self._stop_requested = "duration"
+                    return True
+                return False
             if not controller.running:
                 raise BenchError(self._died("during its boot"))
             if time.perf_counter() > deadline:
@@ -385,7 +391,8 @@ class Bench:
         if self._start_sync is None and not self._stop_requested:
             started()  # raises: the controller died or timed out
             raise BenchError("the bench stopped before the controller started its cycles")
-        self.event("control_start")
+        if self._start_sync is not None:
+            self.event("control_start")
 
     def _control_phase(self) -> None:
         assert self.arm is not None
@@ -406,7 +413,10 @@ class Bench:
         self.result.bench_s = self.control_time
         if self._stop_requested == "controller_exit" and self.settings.after_exit_s > 0:
             self._after_exit()
-        arm.loop.poll(0.0)  # the rows still queued
+        if arm.loop.running:  # real time: the loop thread runs the rows still queued
+            arm.loop.call(lambda: None)
+        else:
+            arm.loop.poll(0.0)
 
     def _after_exit(self) -> None:
         """Go on for `after_exit_s` without the controller: what the arm does on its own
@@ -463,6 +473,7 @@ class Bench:
     def _on_host_sync(self) -> None:
         if self.arm is None or self.world is None:
             return
+        self._run_later()
         if self._start_sync is None:
             self._sync_us = self.arm.loop.clock.now_us  # the latest SYNC's bench time
             return
@@ -471,12 +482,6 @@ class Bench:
             self._armed = True
             self.event("capture_enabled")
         self._fire_due(t)
-        if self._later:
-            now = self.control_cycle
-            due = [fn for c, fn in self._later if c <= now]
-            self._later = [(c, fn) for c, fn in self._later if c > now]
-            for fn in due:
-                fn()
         if self._armed:
             sample = self.world.step(self.arm.loop.clock.now_us)
             self._track_events(self._sample, sample)
@@ -484,6 +489,16 @@ class Bench:
         else:
             self.world.arm.update()
         self.arm.loop.call_soon(self._row_now(t, self._sample))
+
+    def _run_later(self) -> None:
+        """What `after_cycles` scheduled for this host SYNC."""
+        if not self._later:
+            return
+        now = self.arm.sync_hub.sync_count if self.arm is not None else 0
+        due = [fn for c, fn in self._later if c <= now]
+        self._later = [(c, fn) for c, fn in self._later if c > now]
+        for fn in due:
+            fn()
 
     def _fire_due(self, t: float) -> None:
         still: list[TimedAction] = []

@@ -253,7 +253,8 @@ def test_messages_name_the_file_as_it_was_given(tmp_path: Path) -> None:
 
 
 def test_unknown_files_and_names(tmp_path: Path) -> None:
-    with pytest.raises(ScenarioError, match=r"^nope: no such file.*built-in scenario name \(.*example"):
+    with pytest.raises(ScenarioError,
+                       match=r"^nope: no such file.*built-in scenario name \(.*example"):
         load_scenario("nope")
     with pytest.raises(ScenarioError, match="is a directory"):
         load_scenario(tmp_path)

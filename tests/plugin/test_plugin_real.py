@@ -1,0 +1,36 @@
+"""One real bench run through the plugin's fixture: the wiring the fake-runner tests skip.
+
+fig8_paper cut to 8 s of bench time and without measurements (~7 s of wall clock): the
+controller boots, the control phase runs, and the record, series and bus logs appear in
+the test's directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from hil.pytest_plugin import ScenarioRunner, verdict_summary
+from hil.scenario import Series, load_scenario
+
+
+@pytest.mark.hil
+def test_short_fig8_run_through_the_fixture(hil_run_scenario: ScenarioRunner,
+                                            tmp_path: Path) -> None:
+    scenario = load_scenario("fig8_paper")
+    scenario = dataclasses.replace(
+        scenario, bench=dataclasses.replace(scenario.bench, duration=8.0), measurements=())
+    record = hil_run_scenario(scenario)
+    # run_scenario: no bench errors and some rows → outcome([]), which is PASS for no results.
+    assert record.verdict == "PASS", verdict_summary(record)
+    assert record.measurements == []
+    assert record.location == tmp_path / "fig8_paper"
+    series = Series.from_csv(record.path(record.series_path))  # type: ignore[arg-type]
+    assert len(series) > 100  # one row per 50 ms SYNC of the 8 s control phase
+    assert set(record.bus_logs) == {"host", "drive_a", "drive_b"}
+    for name, log in record.bus_logs.items():
+        path = record.path(log)
+        assert path is not None and path.stat().st_size > 0, name
+    assert (tmp_path / "fig8_paper" / "plot.png").is_file()
