@@ -348,8 +348,8 @@ class Bench:
         if process is None:
             return
         process.wait()
-        if self.arm is not None:
-            self.arm.loop.stop()
+        if self.arm is not None and self.settings.mode != "realtime":
+            self.arm.loop.stop()  # real time: the control phase polls the process itself
 
     # -- phases ------------------------------------------------------------------------------
 
@@ -427,7 +427,8 @@ class Bench:
         cycles = max(1, round(self.settings.after_exit_s / self._period_s))
         if self.settings.mode == "realtime":
             end = arm.sync_hub.sync_count + cycles
-            while arm.sync_hub.sync_count < end:
+            deadline = time.perf_counter() + 2.0 * self.settings.after_exit_s + 1.0
+            while arm.sync_hub.sync_count < end and time.perf_counter() < deadline:
                 time.sleep(0.01)
         else:
             arm.run_lockstep(cycles=cycles, expected=ExpectedResponses(),
