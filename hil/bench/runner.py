@@ -578,7 +578,7 @@ class Bench:
                 row[key] = float(value)
         else:
             for key in SIGNALS:
-                row.setdefault(key, 0.0)
+                row.setdefault(key, math.nan)  # no plant yet: not a zero force
         reading = arm.sensors["tool"].reading()
         for key, value in zip(("ft_fx", "ft_fy", "ft_fz", "ft_tx", "ft_ty", "ft_tz"), reading,
                               strict=True):
