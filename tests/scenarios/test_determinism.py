@@ -1,0 +1,66 @@
+"""Determinism (issue 6): two lockstep runs of one scenario give identical records; a short
+real-time run agrees with lockstep within a stated tolerance.
+
+Why the lockstep runs can be identical although the controller is another process with
+its own start-up time: bench time stands still until the controller's first frame, the
+boot advances one SYNC each time the controller is quiet, the control phase waits for
+the controller's set-points after every SYNC, and the sensors' noise, random walk and drift
+restart at the control start (hil/bench/runner.py). `comparable` drops only wall-clock
+fields, run paths and the bridge's port.
+
+Real time vs lockstep: in real time the controller answers well inside the 50 ms period,
+so the same frames reach the devices at the same SYNCs and the runs agree; what can
+differ is a set-point that misses its SYNC under load, which shifts one joint command by
+one cycle. At the 4 mm/s pull-in that is v·T = 0.2 mm of effector travel, i.e. k·v·T =
+20 N/mm · 0.2 mm = 4 N on the cable. The tolerance is 10 N (two such misses) on every
+sample of the contact force, and 2 % on its peak.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hil.scenario import RunRecord, Series, comparable
+
+SHORT_S = 12.0  # s of bench time: capture at 3 s, 9 s of tightening and force build-up
+FORCE_TOLERANCE_N = 10.0
+
+
+def _short(hil_run_scenario, **overrides) -> RunRecord:
+    return hil_run_scenario("fig8_paper", duration=SHORT_S, plot=False, **overrides)
+
+
+def _document(record: RunRecord) -> dict:
+    assert record.location is not None
+    return comparable(json.loads((record.location / "record.json").read_text()))
+
+
+def _series(record: RunRecord) -> Series:
+    assert record.location is not None and record.series_path is not None
+    return Series.from_csv(record.location / record.series_path)
+
+
+def test_two_lockstep_runs_give_identical_records(hil_run_scenario) -> None:
+    first = _short(hil_run_scenario, mode="lockstep")
+    second = _short(hil_run_scenario, mode="lockstep")
+    assert _document(first) == _document(second)
+    assert first.location is not None and second.location is not None
+    a = (first.location / "series.csv").read_bytes()
+    b = (second.location / "series.csv").read_bytes()
+    assert a == b
+    assert len(_series(first)) == round(SHORT_S / 0.05)
+
+
+@pytest.mark.hil_slow
+def test_real_time_agrees_with_lockstep(hil_run_scenario) -> None:
+    lockstep = _series(_short(hil_run_scenario, mode="lockstep"))
+    realtime = _series(_short(hil_run_scenario, mode="realtime"))
+    n = min(len(lockstep), len(realtime))
+    assert n >= round(SHORT_S / 0.05) - 2
+    a = lockstep.column("contact_fz")[:n]
+    b = realtime.column("contact_fz")[:n]
+    assert np.max(np.abs(a - b)) <= FORCE_TOLERANCE_N
+    assert np.max(b) == pytest.approx(np.max(a), rel=0.02)
