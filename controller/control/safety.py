@@ -14,7 +14,8 @@ Reasons (each `TripReason`, docs/control.md):
 * an F/T sample with status bit 31 (any error) or 30 (range exceeded): at once;
 * ft.stale_cycles consecutive unusable F/T samples (stale counter, no sample, counter
   gone back, or flagged);
-* a following error above limits.following_error, or a statusword following-error bit;
+* a following error above limits.following_error, or a joint's following-error flag (its
+  statusword bit, or the drive's EMCY 0x8611 forwarded by its Maestro);
 * an IK failure (the trajectory refused the command: no branch within one cycle's step);
 * a commanded joint step above limits.joint_step or above joint_rate × T.
 """
@@ -112,7 +113,7 @@ class SafetyInputs:
     sync_age: float | None = None  # s since the last SYNC
     ft_quality: SampleQuality | None = None  # this cycle's sample of the control sensor
     following_error: np.ndarray | None = None  # (7,) rad, e.g. 0x60F4 of each axis
-    following_error_flags: Sequence[bool] = ()  # statusword bit 13 per joint
+    following_error_flags: Sequence[bool] = ()  # per joint: statusword bit or EMCY 0x8611
     ik_failure: str | None = None  # why the trajectory refused this cycle's command
     commanded_step: np.ndarray | None = None  # (7,) rad: set-point minus the previous one
 
@@ -227,7 +228,7 @@ class SafetySupervisor:
                     Trip(
                         TripReason.FOLLOWING_ERROR,
                         cycle,
-                        f"joint {j + 1}: statusword following-error bit",
+                        f"joint {j + 1}: following error reported by its drive",
                         joint=j + 1,
                     )
                 )

@@ -130,6 +130,6 @@ timeouts:
                              # a PDO later than that counts as missing (stale) this cycle
 
 # What to do when a node sends a boot-up mid-run (it lost its configuration):
-# abort (safe stop, exit 4) or reconfigure (boot that node again, then go on).
+# abort (quick stop, then exit 1) or reconfigure (boot that node again, then go on).
 watch:
   on_reboot: abort

@@ -57,6 +57,7 @@ READY_TO_SWITCH_ON = (0x6F, 0x21)
 SWITCHED_ON = (0x6F, 0x23)
 OPERATION_ENABLED = (0x6F, 0x27)
 FAULT = (0x4F, 0x08)
+FAULT_REACTION = (0x4F, 0x0F)
 CW_SHUTDOWN = 0x06
 CW_SWITCH_ON = 0x07
 CW_ENABLE_OPERATION = 0x0F
@@ -94,6 +95,7 @@ def _state_name(mask_value: tuple[int, int]) -> str:
         SWITCHED_ON: "switched on",
         OPERATION_ENABLED: "operation enabled",
         FAULT: "fault",
+        FAULT_REACTION: "fault reaction active",
     }
     return names[mask_value]
 
@@ -395,6 +397,9 @@ class Master:
         where = _axis_where(axis, node)
         off = axis.object_offset
         statusword = self._statusword(node, off, where)
+        if _in_state(statusword, FAULT_REACTION):  # still reacting: wait for FAULT first
+            self._expect(node, off, where, FAULT, "its fault reaction")
+            statusword = self._statusword(node, off, where)
         if _in_state(statusword, FAULT):
             self._fault_reset(node, off, where)
         for command, state in (

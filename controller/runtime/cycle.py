@@ -120,6 +120,7 @@ class ControlCycle:
         self.measured: np.ndarray | None = None
         self.reference: np.ndarray | None = None  # X_r of the impedance (4×4)
         self.stopped_at: int | None = None  # the cycle of the quick stop
+        self.abort_reason: str | None = None  # why, in hold mode (the sequence keeps its own)
         self.hold_state = "boot"
         self._last_counter = 0
         self._last_status = 0
@@ -230,6 +231,8 @@ class ControlCycle:
             impedance = out.impedance_active and out.state is not State.ABORTED
             if out.state is State.APPROACH and previous is not None:
                 if self.approach is None:
+                    # joint_rate only: a joint_step below rate·T makes the first step a
+                    # JOINT_LIMIT safe stop (a limit violation stops, it never clips)
                     rate = np.asarray(config.limits.joint_rate) * docking.approach_rate_scale
                     self.approach = JointApproach(
                         previous, np.array(docking.pre_dock_joints), rate, config.period
@@ -276,6 +279,7 @@ class ControlCycle:
             self.stopped_at = cycle
             reason = trips[0] if trips else None
             detail = f"{reason.reason.value}: {reason.detail}" if reason else str(abort)
+            self.abort_reason = detail
             if not self.hold and self.sequence.state is not State.ABORTED:
                 self.sequence.abort(cycle, t, detail)
                 transitions += tuple(tr.as_dict() for tr in self.sequence.log[-1:])

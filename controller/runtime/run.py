@@ -306,7 +306,8 @@ class RunLoop:
         if not reason:
             trip = cycle.first_trip
             reason = (f"{trip.reason.value}: {trip.detail}" if trip is not None
-                      else cycle.sequence.abort_reason or self._stop.reason or cycle.state)
+                      else cycle.sequence.abort_reason or cycle.abort_reason
+                      or self._stop.reason or cycle.state)
         self.log.write({"event": "end", "exit_code": int(code), "reason": reason,
                         "cycle": k, "state": cycle.state})
         return self._result(code, reason, k, cycle.state)
