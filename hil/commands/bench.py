@@ -118,10 +118,10 @@ def run(
         return _error(str(exc), EXIT_USAGE)
     except (OSError, ValueError) as exc:  # an unreadable plant file, a log dir not writable
         return _error(f"{type(exc).__name__}: {exc}", EXIT_USAGE)
-    duration = args.duration
+    # --duration is the session's (from the moment the bench is up); the bench runs on
     settings = dataclasses.replace(
         settings, start_controller=False, mode="realtime", host_bus=host_bus,
-        duration_s=duration if duration is not None else math.inf,
+        duration_s=math.inf,
     )
     config_file = settings.controller_config
 
@@ -131,7 +131,7 @@ def run(
 
     session = BenchSession(
         settings, directory, stdin=stdin, out=out, refresh=args.refresh,
-        view=not args.no_view, duration=duration,
+        view=not args.no_view, duration=args.duration,
         bus_label="bridge" if host_bus is None else str(host_bus),
         stop=stop, controller_hint=hint,
     )

@@ -28,6 +28,10 @@ from hil.commands import bench as bench_cmd
 from hil.live.commands import apply_command, parse_command
 from hil.topology import load_topology
 
+# One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
+# the CPU a second bench and its controller would take on a 2-core machine.
+pytestmark = pytest.mark.xdist_group("bench")
+
 NMT_START_ALL = can.Message(arbitration_id=0x000, data=bytes((0x01, 0x00)), is_extended_id=False)
 HB_MAESTRO_A, HB_MAESTRO_B = 0x701, 0x702
 TPDO1_MAESTRO_A = 0x181

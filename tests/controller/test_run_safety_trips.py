@@ -55,6 +55,10 @@ from controller.control.safety import TripReason
 from controller.runtime.run import ExitCode
 from hil.canopen.faults import SYNC, FaultRule
 
+# One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
+# the CPU a second bench and its controller would take on a 2-core machine.
+pytestmark = pytest.mark.xdist_group("bench")
+
 COUNTS_PER_N = 10_000  # the emulated sensor's 0x2021:37/:38 (the controller reads them)
 SETTLE_S = 0.15  # hold a few cycles before the fault: the impedance is running
 EMCY_BASE = 0x080

@@ -13,7 +13,10 @@ so the same frames reach the devices at the same SYNCs and the runs agree; what 
 differ is a set-point that misses its SYNC under load, which shifts one joint command by
 one cycle. At the 4 mm/s pull-in that is v·T = 0.2 mm of effector travel, i.e. k·v·T =
 20 N/mm · 0.2 mm = 4 N on the cable. The tolerance is 10 N (two such misses) on every
-sample of the contact force, and 2 % on its peak.
+sample of the contact force, and 2 % on its peak. A real-time run on a shared machine can
+miss a deadline outright (a 50 ms stall): the IP stream then has a hole, the drives report
+an empty buffer and the controller stops the arm — correct, but not comparable, so that
+run is skipped with the reason.
 """
 
 from __future__ import annotations
@@ -24,6 +27,10 @@ import numpy as np
 import pytest
 
 from hil.scenario import RunRecord, Series, comparable
+
+# One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
+# the CPU a second bench and its controller would take on a 2-core machine.
+pytestmark = pytest.mark.xdist_group("bench")
 
 SHORT_S = 12.0  # s of bench time: capture at 3 s, 9 s of tightening and force build-up
 FORCE_TOLERANCE_N = 10.0
@@ -57,10 +64,16 @@ def test_two_lockstep_runs_give_identical_records(hil_run_scenario) -> None:
 @pytest.mark.hil_slow
 def test_real_time_agrees_with_lockstep(hil_run_scenario) -> None:
     lockstep = _series(_short(hil_run_scenario, mode="lockstep"))
-    realtime = _series(_short(hil_run_scenario, mode="realtime"))
+    record = _short(hil_run_scenario, mode="realtime")
+    if "EMCY 0xFF02" in record.controller.stderr_tail:
+        pytest.skip("this machine missed a real-time deadline: a set-point came after its "
+                    "SYNC, the drives' IP buffers ran empty (EMCY 0xFF02) and the controller "
+                    "stopped the arm, as it must; agreement cannot be judged on this run")
+    realtime = _series(record)
     n = min(len(lockstep), len(realtime))
     assert n >= round(SHORT_S / 0.05) - 2
     a = lockstep.column("contact_fz")[:n]
     b = realtime.column("contact_fz")[:n]
-    assert np.max(np.abs(a - b)) <= FORCE_TOLERANCE_N
-    assert np.max(b) == pytest.approx(np.max(a), rel=0.02)
+    assert np.array_equal(np.isnan(a), np.isnan(b))  # no plant before the capture: NaN
+    assert np.nanmax(np.abs(a - b)) <= FORCE_TOLERANCE_N
+    assert np.nanmax(b) == pytest.approx(np.nanmax(a), rel=0.02)

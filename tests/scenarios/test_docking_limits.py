@@ -24,6 +24,10 @@ from hil.pytest_plugin import verdict_summary
 from hil.scenario import RunRecord
 from hil.scenario.measurements import results_by_name
 
+# One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
+# the CPU a second bench and its controller would take on a 2-core machine.
+pytestmark = pytest.mark.xdist_group("bench")
+
 B_V = 80.0e3 * 0.004  # N: the pure damper's steady force on the Fig. 8 pull-in
 
 
