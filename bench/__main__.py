@@ -17,7 +17,9 @@ def _available() -> list[str]:
 
 
 # What `python -m bench` (and `tox -e bench`) runs with no NAME: every issue's headline table.
-# `core` contains the bridge and time-base measurements.
+# `core` contains the bridge and time-base measurements. `docking` (issue #6: the Fig. 8 run
+# with the controller, `hil accept`, real-time SYNC with arm and controller) takes several
+# minutes and runs by name only; every bench/NAME.py is found by _available().
 HEADLINE = ("ik", "core", "fuzz", "drive_step", "arm")
 
 

@@ -21,12 +21,13 @@ run is skipped with the reason.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
-from hil.scenario import RunRecord, Series, comparable
+from hil.scenario import RunRecord, Scenario, Series, comparable, load_scenario
 
 # One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
 # the CPU a second bench and its controller would take on a 2-core machine.
@@ -36,8 +37,22 @@ SHORT_S = 12.0  # s of bench time: capture at 3 s, 9 s of tightening and force b
 FORCE_TOLERANCE_N = 10.0
 
 
-def _short(hil_run_scenario, **overrides) -> RunRecord:
-    return hil_run_scenario("fig8_paper", duration=SHORT_S, plot=False, **overrides)
+# The two ways a stalled process shows on the bus: IP buffer empty, consumer heartbeat lost.
+DEADLINE_EMCY = ("EMCY 0xFF02", "EMCY 0x8130")
+
+
+def _short(hil_run_scenario, scenario: str | Scenario = "fig8_paper", **overrides) -> RunRecord:
+    return hil_run_scenario(scenario, duration=SHORT_S, plot=False, **overrides)
+
+
+def _shared_host_scenario() -> Scenario:
+    """fig8_paper with the time-outs a bench on a shared, non-real-time host needs: 1 s of
+    heartbeat consumer time (0.3 s packaged) and 40 ms for a cycle's TPDOs (20 ms)."""
+    scenario = load_scenario("fig8_paper")
+    overrides = {**scenario.controller.overrides, "timeouts": {"heartbeat": 1.0, "pdo": 0.04}}
+    return dataclasses.replace(
+        scenario, controller=dataclasses.replace(scenario.controller, overrides=overrides)
+    )
 
 
 def _document(record: RunRecord) -> dict:
@@ -63,12 +78,15 @@ def test_two_lockstep_runs_give_identical_records(hil_run_scenario) -> None:
 
 @pytest.mark.hil_slow
 def test_real_time_agrees_with_lockstep(hil_run_scenario) -> None:
-    lockstep = _series(_short(hil_run_scenario, mode="lockstep"))
-    record = _short(hil_run_scenario, mode="realtime")
-    if "EMCY 0xFF02" in record.controller.stderr_tail:
-        pytest.skip("this machine missed a real-time deadline: a set-point came after its "
-                    "SYNC, the drives' IP buffers ran empty (EMCY 0xFF02) and the controller "
-                    "stopped the arm, as it must; agreement cannot be judged on this run")
+    scenario = _shared_host_scenario()
+    lockstep = _series(_short(hil_run_scenario, mode="lockstep", scenario=scenario))
+    record = _short(hil_run_scenario, mode="realtime", scenario=scenario)
+    missed = [code for code in DEADLINE_EMCY if code in record.controller.stderr_tail]
+    if missed:
+        pytest.skip(f"this machine missed a real-time deadline ({missed[0]}: a set-point "
+                    "after its SYNC empties the drives' IP buffers, a stalled controller "
+                    "misses its heartbeat) and the controller stopped the arm, as it must; "
+                    "agreement cannot be judged on this run")
     realtime = _series(record)
     n = min(len(lockstep), len(realtime))
     assert n >= round(SHORT_S / 0.05) - 2
