@@ -182,15 +182,21 @@ def test_clean_boot_across_the_bridge() -> None:
         rig.close()
 
 
-def test_wrong_vendor_id_is_refused_by_name(bench: Bench) -> None:
-    config = bench.config(maestro_b={"vendor_id": 0x1234})
-    with pytest.raises(BootError, match=r"maestro_b \(node 2\): vendor id 0x0000009A "
-                                        r"expected 0x00001234"):
-        boot(config)
+@pytest.mark.parametrize("bridge", [False, True], ids=["in-process", "bridge"])
+def test_wrong_vendor_id_is_refused_by_name(bridge: bool) -> None:
+    rig = Bench(bridge=bridge).start()
+    try:
+        config = rig.config(maestro_b={"vendor_id": 0x1234})
+        with pytest.raises(BootError, match=r"maestro_b \(node 2\): vendor id 0x0000009A "
+                                            r"expected 0x00001234"):
+            boot(config)
+    finally:
+        rig.close()
 
 
-def test_foreign_device_is_refused_by_name() -> None:
-    rig = Bench(vendor={20: 0x000000AB}).start()
+@pytest.mark.parametrize("bridge", [False, True], ids=["in-process", "bridge"])
+def test_foreign_device_is_refused_by_name(bridge: bool) -> None:
+    rig = Bench(vendor={20: 0x000000AB}, bridge=bridge).start()
     try:
         with pytest.raises(BootError, match=r"^ft_tool \(node 20\): vendor id 0x000000AB "
                                             r"expected 0x53524148$"):
@@ -206,8 +212,9 @@ def test_wrong_product_code_is_refused_by_name(bench: Bench) -> None:
         boot(config)
 
 
-def test_missing_node_is_refused_by_name() -> None:
-    rig = Bench(absent=(20,)).start()
+@pytest.mark.parametrize("bridge", [False, True], ids=["in-process", "bridge"])
+def test_missing_node_is_refused_by_name(bridge: bool) -> None:
+    rig = Bench(absent=(20,), bridge=bridge).start()
     try:
         with pytest.raises(BootError, match=r"^ft_tool \(node 20\): no boot-up within 2 s$"):
             boot(rig.config())
@@ -215,8 +222,9 @@ def test_missing_node_is_refused_by_name() -> None:
         rig.close()
 
 
-def test_unpowered_node_is_refused_by_name() -> None:
-    rig = Bench(unpowered=(2,)).start()
+@pytest.mark.parametrize("bridge", [False, True], ids=["in-process", "bridge"])
+def test_unpowered_node_is_refused_by_name(bridge: bool) -> None:
+    rig = Bench(unpowered=(2,), bridge=bridge).start()
     try:
         with pytest.raises(BootError, match=r"^maestro_b \(node 2\): no boot-up within 2 s$"):
             boot(rig.config())
