@@ -20,7 +20,6 @@ import contextlib
 import dataclasses
 import queue
 import shutil
-import signal
 import sys
 import threading
 import time
@@ -28,7 +27,6 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any, TextIO
 
 import can
@@ -37,6 +35,7 @@ from hil.bench.runner import RPDO_BASES, Bench, BenchError, BenchResult, BenchSe
 from hil.canopen.faults import EMCY, HB, RPDO, SDO, TPDO, FaultRule, frame_kind
 from hil.canopen.hub import Direction, FrameHub
 from hil.commands.monitor import LiveView
+from hil.commands.terminal import handle_sigterm, is_tty
 from hil.live.commands import CommandError, NodeRef, apply_command, parse_command
 
 __all__ = ["BenchFaults", "BenchSession", "SessionReport"]
@@ -241,7 +240,7 @@ class BenchSession:
         self._start_s = 0.0
         self._rpdo_ids: frozenset[int] = frozenset()
         self._thread: threading.Thread | None = None
-        self._tty = _is_tty(self.out)
+        self._tty = is_tty(self.out)
 
     # -- the bench thread's side -------------------------------------------------------------
 
@@ -277,7 +276,7 @@ class BenchSession:
 
     def run(self) -> SessionReport:
         """The whole session; returns once the bench has shut down (module docstring)."""
-        restore = _handle_sigterm(self.stop)
+        restore = handle_sigterm(self.stop)
         reason = "quit"
         try:
             self._thread = threading.Thread(target=self._run_bench, name="hil-bench",
@@ -494,22 +493,4 @@ class BenchSession:
         self._lines.put(_EOF)
 
 
-def _is_tty(out: TextIO) -> bool:
-    isatty = getattr(out, "isatty", None)
-    try:
-        return bool(isatty()) if isatty is not None else False
-    except (OSError, ValueError):
-        return False
-
-
-def _handle_sigterm(stop: threading.Event) -> Callable[[], Any] | None:
-    """SIGTERM sets `stop` (main thread only); returns the function that undoes it."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = signal.signal(signal.SIGTERM, on_signal)
-    return lambda: signal.signal(signal.SIGTERM, previous)
 

@@ -16,13 +16,11 @@ import argparse
 import contextlib
 import logging
 import queue
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from types import FrameType
 from typing import IO, Any, TextIO
 
 import can
@@ -41,6 +39,7 @@ from hil.canopen.busconfig import (
 from hil.canopen.decode import FrameDecoder, format_frame
 from hil.canopen.loop import EmulationLoop
 from hil.canopen.node import EmulatedNode
+from hil.commands.terminal import handle_sigterm
 from hil.devices import DEVICE_KINDS, UnknownDeviceKindError, device_kind
 
 EXIT_OK = 0
@@ -259,7 +258,7 @@ def _serve(
             hub.add_tap(tap)
         if stop is None:
             stop = threading.Event()
-            restore = _handle_sigterm(stop)
+            restore = handle_sigterm(stop)
         else:
             restore = None
         heartbeat = node.od.get(HEARTBEAT_INDEX, 0) if node.od.has(HEARTBEAT_INDEX) else 0
@@ -291,16 +290,6 @@ def _serve(
     return EXIT_OK
 
 
-def _handle_sigterm(stop: threading.Event) -> Any:
-    """SIGTERM sets ``stop`` (main thread only); returns the function that undoes it."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()  # only a flag: the handler may interrupt the main thread anywhere
-
-    previous = signal.signal(signal.SIGTERM, on_signal)
-    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def _pump(

@@ -18,13 +18,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
 from typing import Any, TextIO
 
 import can
@@ -38,6 +36,7 @@ from hil.canopen.busconfig import (
     config_from_args,
     open_bus,
 )
+from hil.commands.terminal import handle_sigterm, is_tty
 from hil.live.render import render
 from hil.live.state import DEFAULT_BITRATE, LiveBusState
 from hil.topology import DEFAULT_TOPOLOGY, Topology, TopologyError, load_topology
@@ -204,10 +203,10 @@ def watch(
     Without `stop`, in the main thread, SIGTERM stops it like Ctrl-C.
     """
     out = sys.stdout if out is None else out
-    tty = _is_tty(out)
+    tty = is_tty(out)
     own_stop = stop is None
     stop = threading.Event() if stop is None else stop
-    restore = _handle_sigterm(stop) if own_stop else None
+    restore = handle_sigterm(stop) if own_stop else None
     start = time.monotonic()
     end = start + (duration if duration is not None else (refresh if once else float("inf")))
     next_draw = start + refresh
@@ -341,24 +340,8 @@ def _silence_stdout(out: TextIO) -> None:
             os.dup2(devnull, sys.stdout.fileno())
 
 
-def _is_tty(out: TextIO) -> bool:
-    isatty = getattr(out, "isatty", None)
-    try:
-        return bool(isatty()) if isatty is not None else False
-    except (OSError, ValueError):
-        return False
 
 
-def _handle_sigterm(stop: threading.Event) -> Callable[[], Any] | None:
-    """SIGTERM sets `stop` (main thread only); returns the function that undoes it."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = signal.signal(signal.SIGTERM, on_signal)
-    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def _error(message: str) -> int:
