@@ -1,0 +1,105 @@
+"""The bench shuts down cleanly: no process, thread or port left behind, on success, on a
+controller that dies, and on Ctrl-C; the record and the bus logs are written every time
+(issue 6 "Bench", "Recording — nothing lost")."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.bench.session import run_scenario
+from hil.scenario import Scenario, load_record, load_scenario
+
+pytestmark = pytest.mark.xdist_group("bench")
+
+
+def _children() -> set[int]:
+    """Live (not zombie) child processes of this process, from /proc."""
+    me, found = os.getpid(), set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == me and fields[0] != "Z":
+            found.add(int(entry.name))
+    return found
+
+
+def _short(**bench: object) -> Scenario:
+    scenario = load_scenario("fig8_paper")
+    return dataclasses.replace(scenario, measurements=(),
+                               bench=dataclasses.replace(scenario.bench, **bench))
+
+
+def _assert_nothing_left(threads_before: set[threading.Thread], run_dir: Path,
+                         frames: bool = True) -> None:
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and (
+        set(threading.enumerate()) - threads_before or _children()
+    ):
+        time.sleep(0.05)
+    assert set(threading.enumerate()) - threads_before == set()
+    assert _children() == set()
+    record = load_record(run_dir)
+    url = next((arg for arg in record.controller.argv if arg.startswith("ws://")), None)
+    if url is not None:  # nobody listens on the bridge's port any more: it can be bound
+        port = int(url.rsplit(":", 1)[1].strip("/"))
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is fine
+            s.bind(("127.0.0.1", port))
+            s.listen(1)
+    for name in ("host", "drive_a", "drive_b"):
+        log = run_dir / f"bus_{name}.blf"
+        assert log.exists()
+        count = sum(1 for _ in can.LogReader(str(log)))  # a complete, readable file
+        assert count > 0 or not frames
+
+
+def test_success_leaves_nothing_behind(tmp_path: Path) -> None:
+    before = set(threading.enumerate())
+    record = run_scenario(_short(duration=4.0), tmp_path, plot=False)
+    assert record.verdict == "PASS"
+    _assert_nothing_left(before, tmp_path)
+
+
+def test_a_controller_that_dies_fails_the_run_with_its_stderr(tmp_path: Path) -> None:
+    before = set(threading.enumerate())
+    dying = [sys.executable, "-c", "import sys; print('no bus for me', file=sys.stderr); "
+             "sys.exit(3)"]
+    scenario = _short(duration=4.0)
+    scenario = dataclasses.replace(
+        scenario, controller=dataclasses.replace(scenario.controller, argv=tuple(dying)))
+    record = run_scenario(scenario, tmp_path, plot=False)
+    assert record.verdict == "ERROR"
+    assert record.controller.exit_code == 3
+    assert "no bus for me" in record.controller.stderr_tail
+    assert any("exited during its boot with code 3" in note for note in record.notes)
+    _assert_nothing_left(before, tmp_path, frames=False)  # bench time never started
+
+
+def test_ctrl_c_aborts_cleanly_and_keeps_the_record(tmp_path: Path) -> None:
+    before = set(threading.enumerate())
+    timer = threading.Timer(6.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        record = run_scenario(_short(duration=60.0), tmp_path, plot=False)
+    except KeyboardInterrupt:
+        record = load_record(tmp_path)
+    finally:
+        timer.cancel()
+    assert record.verdict == "ABORTED"
+    assert load_record(tmp_path).verdict == "ABORTED"
+    before.discard(timer)
+    _assert_nothing_left(before | {timer}, tmp_path)
