@@ -14,6 +14,7 @@ controller overrides come last.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -147,8 +148,10 @@ def run_scenario(
     mode: str | None = None,
     progress: Progress | None = None,
     plot: bool = True,
+    log_suffix: str = ".blf",
 ) -> RunRecord:
-    """Run one (expanded) scenario into `directory`; the record is returned and written."""
+    """Run one (expanded) scenario into `directory`; the record is returned and written.
+    `log_suffix` picks the bus logs' python-can format (.blf, .asc, .log, .csv, .trc, ...)."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     writer = RecordWriter(out)
@@ -159,6 +162,7 @@ def run_scenario(
     result: BenchResult | None = None
     try:
         settings, _ref, _topology = build_settings(scenario, out, mode)
+        settings = dataclasses.replace(settings, log_suffix=log_suffix)
         record.notes.append(f"mode {settings.mode}; Maestro queue depth "
                             f"{settings.topology.queue_depth} cycles")
         say(f"{scenario.name}: bench up, controller starting ({settings.mode})")

@@ -22,6 +22,15 @@ PROG = "hil run"
 DEFAULT_ROOT = Path("hil-runs")
 
 
+def _suffix(text: str) -> str | None:
+    """'.asc' or 'asc' → '.asc' when python-can has a writer for it (its Logger picks the
+    format by suffix), else None."""
+    from can.io.logger import MESSAGE_WRITERS
+
+    suffix = (text if text.startswith(".") else f".{text}").lower()
+    return suffix if suffix in MESSAGE_WRITERS else None
+
+
 def register(subparsers: Any) -> argparse.ArgumentParser:
     parser: argparse.ArgumentParser = subparsers.add_parser(
         "run",
@@ -45,6 +54,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         help="print the record as JSON on stdout instead of the table "
                         "(a list when there are several runs)")
     parser.add_argument("--no-plot", action="store_true", help="do not draw plot.png")
+    parser.add_argument("--bus-log-format", default=".blf", metavar="SUFFIX",
+                        help="python-can log format of the bus logs, by suffix: .blf (default), "
+                        ".asc, .log, .csv, .trc, ...")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     parser.set_defaults(func=run)
     return parser
@@ -52,6 +64,12 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Load everything, run it, print the summary (or JSON); the exit code is the verdict."""
+    suffix = _suffix(args.bus_log_format)
+    if suffix is None:
+        from can.io.logger import MESSAGE_WRITERS
+
+        return _error(f"--bus-log-format: expected one of {', '.join(sorted(MESSAGE_WRITERS))}"
+                      f", got {args.bus_log_format!r}")
     try:
         scenarios = [load_scenario(name) for name in args.scenarios]
         runs = _plan(scenarios, args.out, out.utc_stamp())
@@ -63,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
         if problem is not None:
             return _error(problem)
     with out.Progress(PROG, enabled=not args.quiet) as progress:
-        batch = out.execute(runs, progress, mode=args.mode, plot=not args.no_plot)
+        batch = out.execute(runs, progress, mode=args.mode, plot=not args.no_plot,
+                            log_suffix=suffix)
     if args.json:
         items = [_json(record) for record in batch.records]
         print(json.dumps(items[0] if len(items) == 1 else items, indent=2, sort_keys=True,

@@ -154,7 +154,7 @@ def overall_verdict(records: Sequence[RunRecord]) -> str:
 
 
 def execute(runs: Sequence[PlannedRun], progress: Progress, *, mode: str | None = None,
-            plot: bool = True) -> Batch:
+            plot: bool = True, log_suffix: str = ".blf") -> Batch:
     """Run each planned run in turn; stops at the first ABORTED run or at Ctrl-C.
 
     An ABORTED record means the bench caught a Ctrl-C itself: the user wants everything
@@ -171,7 +171,8 @@ def execute(runs: Sequence[PlannedRun], progress: Progress, *, mode: str | None 
             current = run
             progress.start(index, len(runs), run.name)
             record = session.run_scenario(run.scenario, run.directory, mode=mode,
-                                          progress=progress.phase, plot=plot)
+                                          progress=progress.phase, plot=plot,
+                                          log_suffix=log_suffix)
             batch.records.append(record)
             current = None
             progress.finish(record)

@@ -44,9 +44,9 @@ class FakeBench:
 
     def __call__(self, scenario: Scenario, directory: str | Path, *, mode: str | None = None,
                  progress: Callable[[str], None] | None = None,
-                 plot: bool = True) -> RunRecord:
+                 plot: bool = True, log_suffix: str = ".blf") -> RunRecord:
         self.calls.append({"name": scenario.name, "directory": Path(directory), "mode": mode,
-                           "plot": plot})
+                           "plot": plot, "log_suffix": log_suffix})
         writer = RecordWriter(directory)
         if progress is not None:
             progress(f"{scenario.name}: bench up, controller starting (fake)")

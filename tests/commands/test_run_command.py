@@ -193,3 +193,14 @@ def test_real_bench_end_to_end(tmp_path: Path) -> None:
     record = load_record(run_dir)
     assert record.verdict == "PASS" and record.timing.bench_s == pytest.approx(6.0, abs=0.1)
     assert (run_dir / "plot.png").is_file() and record.bus_logs
+
+
+def test_bus_log_format_is_passed_by_suffix_and_a_bad_one_is_refused(
+        fake_bench: Any, make_scenario: Callable[..., Path], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", str(make_scenario()), "-o", str(tmp_path / "a"), "-q",
+                 "--bus-log-format", "asc"]) == 0
+    assert fake_bench.calls[-1]["log_suffix"] == ".asc"
+    assert main(["run", str(make_scenario()), "-o", str(tmp_path / "b"), "-q",
+                 "--bus-log-format", ".xyz"]) == 2
+    assert "--bus-log-format: expected one of" in capsys.readouterr().err
