@@ -741,6 +741,7 @@ def remote() -> Iterator[tuple[canopen.RemoteNode, ObjectStore]]:
     network.NOTIFIER_CYCLE = 0.02  # quick teardown
     network.connect(interface="virtual", channel=channel)
     node = canopen.RemoteNode(NODE_ID, str(EDS))
+    node.sdo.RESPONSE_TIMEOUT = 2.0  # a loaded CI machine (benches on the other worker)
     network.add_node(node)
     try:
         yield node, store

@@ -30,6 +30,10 @@ from hil.canopen.loop import EmulationLoop
 from sensor.ft_sensor import EDS_PATH as FT_EDS
 from sensor.ft_sensor import FtSensorNode
 
+# Real-time rigs: with a bench on the other xdist worker the emulation thread starves and
+# drives drop their heartbeats; one real-time rig or bench at a time (tox: loadgroup).
+pytestmark = pytest.mark.xdist_group("bench")
+
 PERIOD_US = 50_000
 BOOT_TIMEOUT = 2.0
 

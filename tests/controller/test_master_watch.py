@@ -17,6 +17,10 @@ from controller.control.safety import EmcyRecord, SafetyInputs, SafetySupervisor
 from controller.master import BusWatch, Master, RebootEvent
 from controller.master.watch import BOOTUP
 
+# Real-time rigs: with a bench on the other xdist worker the emulation thread starves and
+# drives drop their heartbeats; one real-time rig or bench at a time (tox: loadgroup).
+pytestmark = pytest.mark.xdist_group("bench")
+
 Booted = tuple[Bench, Master, BusWatch, list[RebootEvent]]
 
 
