@@ -489,3 +489,44 @@ def hil_bus(hil_options: HilOptions) -> BusConfig:
                     f"(e.g. sudo ip link add dev {channel} type vcan; "
                     f"sudo ip link set up {channel})")
     return BusConfig(hil_options.bus_interface, channel)
+
+
+@pytest.fixture
+def hil_bench(request: pytest.FixtureRequest, hil_options: HilOptions,
+              tmp_path: Path) -> Iterator[Any]:
+    """A running real-time bench with no controller: the test brings its own.
+
+    The set-up (topology, plant, start pose) is the test's ``hil_scenario`` marker's, or
+    ``fig8_paper``'s; the host bus is a bridge (``bench.arm.bridge.url``), or the
+    ``--hil-bus`` bus when one is given. The bench records to the test's directory and is
+    stopped and closed (logs complete) at teardown.
+    """
+    import math
+    import threading
+
+    from hil.bench.runner import Bench
+    from hil.bench.session import build_settings
+    from hil.canopen.busconfig import BusConfig
+
+    marker = request.node.get_closest_marker("hil_scenario")
+    scenario = _load(marker.args[0] if marker else "fig8_paper", request.node.path.parent)
+    _refuse_sweep(scenario)
+    directory = _test_directory(hil_options, request.node, tmp_path) / scenario.name
+    settings, _ref, _topology = build_settings(scenario, directory, "realtime")
+    host_bus = (BusConfig(hil_options.bus_interface, hil_options.bus_channel)
+                if hil_options.bus_interface is not None else None)
+    up = threading.Event()
+    settings = dataclasses.replace(settings, start_controller=False, duration_s=math.inf,
+                                   host_bus=host_bus, on_ready=lambda _bench: up.set())
+    bench = Bench(settings, directory)
+    thread = threading.Thread(target=bench.run, name="hil-bench", daemon=True)
+    thread.start()
+    while not (up.is_set() and bench.arm is not None and bench.arm.loop.running):
+        if not thread.is_alive():
+            raise RuntimeError(f"the bench did not come up: {bench.result.errors}")
+        thread.join(0.02)
+    try:
+        yield bench
+    finally:
+        bench.request_stop("test finished")
+        thread.join(30.0)

@@ -2,16 +2,19 @@
 
 fig8_paper cut to 8 s of bench time and without measurements (~7 s of wall clock): the
 controller boots, the control phase runs, and the record, series and bus logs appear in
-the test's directory.
+the test's directory. And the bench fixture serving the arm to a test's own controller.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
+import can
 import pytest
 
+from hil.canopen.busconfig import close_bus
 from hil.pytest_plugin import ScenarioRunner, verdict_summary
 from hil.scenario import Series, load_scenario
 
@@ -34,3 +37,19 @@ def test_short_fig8_run_through_the_fixture(hil_run_scenario: ScenarioRunner,
         path = record.path(log)
         assert path is not None and path.stat().st_size > 0, name
     assert (tmp_path / "fig8_paper" / "plot.png").is_file()
+
+
+def test_hil_bench_serves_the_emulated_arm_to_a_controller_of_the_test(hil_bench) -> None:
+    """The bench fixture: a client on its bridge hears the Maestros' heartbeats."""
+    assert hil_bench.arm is not None and hil_bench.arm.bridge is not None
+    client = can.Bus(interface="remote", channel=hil_bench.arm.bridge.url)
+    try:
+        seen: set[int] = set()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not {0x701, 0x702} <= seen:
+            msg = client.recv(0.2)
+            if msg is not None:
+                seen.add(msg.arbitration_id)
+        assert {0x701, 0x702} <= seen
+    finally:
+        close_bus(client)
