@@ -54,6 +54,30 @@ def is_loopback_host(host: str) -> bool:
     return bool(infos) and all(ipaddress.ip_address(i[4][0]).is_loopback for i in infos)
 
 
+_previous_excepthook: Any = None
+
+
+def _quiet_vanished_client(args: threading.ExceptHookArgs) -> None:
+    """python-can-remote 0.3.0's per-client send thread dies with BrokenPipeError (or a
+    reset) when its client process exits mid-stream, and prints a traceback although a
+    controller that stops is normal on a bench. Only that case is logged at debug level;
+    everything else goes to the previous hook."""
+    target = getattr(args.thread, "_target", None)
+    if (isinstance(args.exc_value, BrokenPipeError | ConnectionResetError)
+            and getattr(target, "__name__", "") == "_send_to_client"):
+        log.debug("bridge: a client went away while frames were sent to it")
+        return
+    _previous_excepthook(args)
+
+
+def _install_quiet_hook() -> None:
+    """Once per process, when the first bridge starts (not at import)."""
+    global _previous_excepthook
+    if _previous_excepthook is None:
+        _previous_excepthook = threading.excepthook
+        threading.excepthook = _quiet_vanished_client
+
+
 class _TrackedRemoteServer(RemoteServer):
     """RemoteServer that remembers its connections and threads so it can end them."""
 
@@ -134,6 +158,7 @@ class LoopbackBridge:
 
     def start(self) -> LoopbackBridge:
         """Bind the port and serve in a daemon thread; returns self."""
+        _install_quiet_hook()
         with self._lock:
             if self._server is not None:
                 return self
