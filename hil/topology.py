@@ -45,10 +45,10 @@ from types import MappingProxyType
 from typing import Any, Literal
 
 import can
-import yaml
 
 from hil.canopen.busconfig import BusConfig
 from hil.devices import DEVICE_KINDS, DeviceKind, NodeOption
+from hil.yaml_file import read_yaml_file
 
 __all__ = [
     "DEFAULT_TOPOLOGY",
@@ -220,45 +220,13 @@ class Topology:
 # ====================================================================== loading
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """safe_load that refuses a key given twice in one mapping (PyYAML keeps the last)."""
-
-
-def _mapping_without_duplicates(loader: _UniqueKeyLoader, node: yaml.MappingNode) -> Any:
-    seen: dict[Any, yaml.Mark] = {}
-    for key_node, _value in node.value:
-        key = loader.construct_object(key_node)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"key {key!r} given twice (first on line {seen[key].line + 1})",
-                key_node.start_mark)
-        seen[key] = key_node.start_mark
-    return loader.construct_mapping(node)
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
-                                 _mapping_without_duplicates)
-
-
 def load_topology(path: str | Path | None = None) -> Topology:
     """Read and validate a bench file (``None``: the packaged sra7.yaml)."""
     file = DEFAULT_TOPOLOGY if path is None else Path(path)
     label = str(path) if path is not None else file.name
-    try:
-        text = file.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise TopologyError(f"{label}: no such file; expected a bench topology (YAML)") from None
-    except IsADirectoryError:
-        raise TopologyError(f"{label}: is a directory; expected a bench topology file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TopologyError(f"{label}: cannot be read: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise TopologyError(f"{label}: {where}not valid YAML: {problem}") from None
+    data = read_yaml_file(file, label, TopologyError,
+                          missing="expected a bench topology (YAML)",
+                          directory="expected a bench topology file")
     return parse_topology(data, source=file, label=label)
 
 

@@ -22,12 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from hil.scenario import RunRecord, Scenario, ScenarioError, builtin_scenarios, load_scenario
 from hil.scenario import _check as check
 from hil.scenario._check import FieldError
-from hil.scenario.spec import _UniqueLoader  # duplicate keys are errors here too
+from hil.yaml_file import read_yaml_file
 
 from . import scenario_output as out
 
@@ -131,21 +129,8 @@ def default_suite() -> Suite:
 def load_suite(path: str) -> Suite:
     """Read and validate a suite file (module docstring); SuiteError names file and key."""
     file = Path(path)
-    try:
-        text = file.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SuiteError(f"{path}: no such file; expected a suite file (YAML)") from None
-    except IsADirectoryError:
-        raise SuiteError(f"{path}: is a directory; expected a suite file (YAML)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SuiteError(f"{path}: cannot be read: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=_UniqueLoader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f"line {mark.line + 1}: " if mark is not None else ""
-        raise SuiteError(f"{path}: {line}not valid YAML: "
-                         f"{getattr(exc, 'problem', None) or exc}") from None
+    data = read_yaml_file(file, path, SuiteError, missing="expected a suite file (YAML)",
+                          directory="expected a suite file (YAML)")
     try:
         return parse_suite(data, base_dir=file.resolve().parent, label=path)
     except FieldError as exc:

@@ -52,11 +52,10 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal
 
-import yaml
-
 from hil.plant.docking import DockingParameters
 from hil.plant.reference import DATA_DIR as PLANT_DIR
 from hil.plant.reference import load_reference_run
+from hil.yaml_file import read_yaml_file
 
 from . import _check as c
 from ._check import FieldError
@@ -381,37 +380,6 @@ def builtin_scenarios() -> list[str]:
 # ====================================================================== loading
 
 
-class _UniqueLoader(yaml.SafeLoader):
-    """A safe loader that refuses a mapping key given twice (PyYAML keeps the last).
-
-    Booleans are YAML 1.2's, ``true``/``false`` only: in YAML 1.1 ``on`` is True, which
-    would turn ``stop: {on: controller_exit}`` into ``{True: ...}``.
-    """
-
-
-_BOOL_TAG = "tag:yaml.org,2002:bool"
-_UniqueLoader.yaml_implicit_resolvers = {
-    first: [(tag, regexp) for tag, regexp in resolvers if tag != _BOOL_TAG]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
-}
-_UniqueLoader.add_implicit_resolver(
-    _BOOL_TAG, re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
-
-
-def _construct_unique(loader: _UniqueLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-    loader.flatten_mapping(node)
-    lines: dict[Any, int] = {}
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        if key in lines:
-            raise yaml.constructor.ConstructorError(
-                None, None,
-                f"key {key!r} given twice (first on line {lines[key]})", key_node.start_mark)
-        lines[key] = key_node.start_mark.line + 1
-    return loader.construct_mapping(node, deep=True)
-
-
-_UniqueLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique)
 
 
 def load_scenario(path_or_name: str | Path) -> Scenario:
@@ -422,23 +390,12 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
         file, label = candidate, candidate.name
     else:
         file, label = Path(path_or_name), text_name
-    try:
-        text = file.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        known = ", ".join(builtin_scenarios()) or "none"
-        raise ScenarioError(f"{label}: no such file; expected a scenario file (YAML) or a "
-                            f"built-in scenario name ({known})") from None
-    except IsADirectoryError:
-        raise ScenarioError(f"{label}: is a directory; expected a scenario file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{label}: cannot be read: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=_UniqueLoader)  # a SafeLoader subclass
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError(f"{label}: {line}not valid YAML: {problem}") from None
+    data = read_yaml_file(
+        file, label, ScenarioError,
+        missing="expected a scenario file (YAML) or a built-in scenario name "
+        f"({', '.join(builtin_scenarios()) or 'none'})",
+        directory="expected a scenario file",
+    )
     return parse_scenario(data, source=file.resolve(), label=label)
 
 
