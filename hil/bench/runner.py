@@ -171,6 +171,7 @@ class Bench:
         self._start_us: int | None = None  # bench time of that SYNC
         self._sync_us = 0
         self._heard_controller = False
+        self._axes: list[tuple[Any, int, float]] | None = None
         self._armed = False
         self._pending = list(settings.timeline)
         self._rpdo_ids: frozenset[int] = frozenset()
@@ -540,16 +541,12 @@ class Bench:
         assert arm is not None and world is not None
         state = world.arm.state
         row: dict[str, float] = {"t": round(t, 9), "cycle": float(self.control_cycle)}
-        topology = self.settings.topology
+        if self._axes is None:
+            self._axes = self._joint_axes()
         stopped_all = True
-        for j, spec in enumerate(topology.joints, start=1):
+        for j, (maestro, off, rad_per_count) in enumerate(self._axes, start=1):
             row[f"q{j}"] = float(state.q[j - 1])
-            maestro, axis = self._axis_of(spec.node_id)
-            off = (axis - 1) * AXIS_STRIDE
-            cmd = maestro.od.get(0x60C1 + off, 1)
-            drive = arm.drives[j - 1]
-            per_rev = drive.motion.servo.params.factor_group().increments_per_joint_rev
-            row[f"cmd_q{j}"] = float(cmd) * 2.0 * math.pi / per_rev
+            row[f"cmd_q{j}"] = float(maestro.od.get(0x60C1 + off, 1)) * rad_per_count
             sw = int(maestro.od.get(0x6041 + off, 0))
             cw = int(maestro.od.get(0x6040 + off, 0))
             row[f"sw{j}"], row[f"cw{j}"] = float(sw), float(cw)
@@ -585,20 +582,23 @@ class Bench:
             row[key] = float(value)
         self.result.rows.append(row)
 
-    def _axis_of(self, drive_id: int) -> tuple[Any, int]:
-        cache = getattr(self, "_axis_cache", None)
-        if cache is None:
-            cache = {}
-            topology = self.settings.topology
-            assert self.arm is not None
-            for spec in topology.nodes:
-                if spec.kind != "maestro":
-                    continue
+    def _joint_axes(self) -> list[tuple[Any, int, float]]:
+        """Per joint: its Maestro node, that axis's object offset, and radians per count
+        of its drive (the factor group) — what each row reads, worked out once."""
+        assert self.arm is not None
+        topology = self.settings.topology
+        by_drive: dict[int, tuple[Any, int]] = {}
+        for spec in topology.nodes:
+            if spec.kind == "maestro":
                 ids = topology.resolved_options(spec).get("drive_ids", ())
-                for k, drive in enumerate(ids, start=1):
-                    cache[drive] = (self.arm.nodes[spec.name], k)
-            self._axis_cache = cache
-        return cache[drive_id]
+                for k, drive_id in enumerate(ids, start=1):
+                    by_drive[drive_id] = (self.arm.nodes[spec.name], (k - 1) * AXIS_STRIDE)
+        out = []
+        for spec, drive in zip(topology.joints, self.arm.drives, strict=True):
+            maestro, off = by_drive[spec.node_id]
+            per_rev = drive.motion.servo.params.factor_group().increments_per_joint_rev
+            out.append((maestro, off, 2.0 * math.pi / per_rev))
+        return out
 
     # -- shutdown ----------------------------------------------------------------------------
 
