@@ -6,7 +6,11 @@ its own start-up time: bench time stands still until the controller's first fram
 boot advances one SYNC each time the controller is quiet, the control phase waits for
 the controller's set-points after every SYNC, and the sensors' noise, random walk and drift
 restart at the control start (hil/bench/runner.py). `comparable` drops only wall-clock
-fields, run paths and the bridge's port.
+fields, run paths and the bridge's port. One thing stays on the wall clock by design: when
+no SYNC has come for 0.15 s the controller's heartbeat beats on the wall clock (a real bus
+without SYNC still needs it, controller/master/boot.py), so a machine that stalls both
+processes that long adds one heartbeat frame to one run; the bus-load columns may then
+differ by that frame (≤ 65 bits in a 100 ms window), every other value is identical.
 
 Real time vs lockstep: in real time the controller answers well inside the 50 ms period,
 so the same frames reach the devices at the same SYNCs and the runs agree; what can
@@ -33,6 +37,9 @@ from hil.scenario import RunRecord, Scenario, Series, comparable, load_scenario
 # the CPU a second bench and its controller would take on a 2-core machine.
 pytestmark = pytest.mark.xdist_group("bench")
 
+# A heartbeat frame (1 data byte: at most 65 bits with stuffing) in a 100 ms window at
+# 1 Mbit/s, in % of the bus.
+ONE_HEARTBEAT_PERCENT = 100.0 * 65 / (0.1 * 1_000_000) + 1e-9
 SHORT_S = 12.0  # s of bench time: capture at 3 s, 9 s of tightening and force build-up
 FORCE_TOLERANCE_N = 10.0
 
@@ -69,11 +76,15 @@ def test_two_lockstep_runs_give_identical_records(hil_run_scenario) -> None:
     first = _short(hil_run_scenario, mode="lockstep")
     second = _short(hil_run_scenario, mode="lockstep")
     assert _document(first) == _document(second)
-    assert first.location is not None and second.location is not None
-    a = (first.location / "series.csv").read_bytes()
-    b = (second.location / "series.csv").read_bytes()
-    assert a == b
-    assert len(_series(first)) == round(SHORT_S / 0.05)
+    a, b = _series(first), _series(second)
+    assert a.names == b.names and len(a) == len(b) == round(SHORT_S / 0.05)
+    for name in a.names:
+        x, y = a.column(name), b.column(name)
+        if name.startswith("load_"):
+            # One frame may differ (module docstring): the controller's wall-clock heartbeat.
+            assert np.max(np.abs(x - y)) <= ONE_HEARTBEAT_PERCENT, name
+        else:
+            assert np.array_equal(x, y, equal_nan=True), name
 
 
 @pytest.mark.hil_slow
