@@ -33,7 +33,6 @@ from controller.control.safety import (
     SafetyInputs,
     SafetySupervisor,
     Trip,
-    TripReason,
 )
 from controller.control.sequence import DockingSequence, SequenceInputs, State
 from controller.control.trajectory import CartesianToJoint, JointApproach
@@ -267,7 +266,7 @@ class ControlCycle:
                 emcy=emcy,
                 heartbeat_age=inputs.heartbeat_age,
                 sync_age=inputs.sync_age,
-                ft_quality=reading.quality if self._sampling_started(reading) else None,
+                ft_quality=reading.quality if self._sampling_started() else None,
                 following_error_flags=fe_flags,
                 ik_failure=ik_failure,
                 commanded_step=(None if setpoint is None or previous is None
@@ -327,13 +326,10 @@ class ControlCycle:
             log=log,
         )
 
-    def _sampling_started(self, reading: Any) -> bool:
+    def _sampling_started(self) -> bool:
         """Stale samples count only once the sensor has produced a first sample."""
         return self.ft.gate.last_counter is not None
 
     @property
     def first_trip(self) -> Trip | None:
         return self.safety.first
-
-    def trip_reason(self) -> TripReason | None:
-        return None if self.safety.first is None else self.safety.first.reason

@@ -25,10 +25,11 @@ What one run does (docs/harness.md):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -660,8 +661,6 @@ class _SensorFeed:
 
 def start_pose_topology(topology: Topology, joints: Sequence[float]) -> Topology:
     """The topology with every joint's drive starting at `joints` (rad)."""
-    import dataclasses
-
     nodes = []
     for spec in topology.nodes:
         if spec.joint is not None:
@@ -673,10 +672,5 @@ def start_pose_topology(topology: Topology, joints: Sequence[float]) -> Topology
 
 
 def with_queue_depth(topology: Topology, depth: int | None) -> Topology:
-    import dataclasses
-
     return topology if depth is None else dataclasses.replace(topology, queue_depth=depth)
 
-
-def mapping_of(values: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in values.items()}
