@@ -42,7 +42,6 @@ NMT_START = 0x01
 NMT_RESET_COMMUNICATION = 0x82
 HEARTBEAT_BASE = 0x700
 SYNC_COB_ID = 0x080
-SYNC_SILENCE_PERIODS = 1.5  # heartbeat periods without SYNC before the wall clock beats
 BOOTUP = 0x00
 HB_OPERATIONAL = 0x05
 HB_PRE_OPERATIONAL = 0x7F
@@ -111,13 +110,14 @@ class HeartbeatProducer:
 
     Its period is SYNC time: `on_sync` beats every `sync_every`-th SYNC, so the nodes'
     consumers (0x1016, which count bench time) see the configured period whether the bench
-    runs in real time or in lockstep many times faster. Before the first SYNC, or once no
-    SYNC has come for SYNC_SILENCE_PERIODS heartbeat periods of wall clock, a thread beats
-    on the wall clock instead (a real bus with no SYNC still needs the heartbeat). Not
-    sooner: a lockstep bench that pauses for a moment (its clock stands still with it)
-    would otherwise get extra, wall-clock-timed beats and lose its determinism. Not
-    python-can's send_periodic (DESIGN.md: python-can-remote drops a node whose periodic
-    task changes). `state` is the NMT state byte it reports.
+    runs in real time or in lockstep many times faster. Before the first SYNC, or when no
+    SYNC-driven beat came for a heartbeat period of wall clock, a thread beats on the wall
+    clock instead: a real bus whose SYNC stops still needs the heartbeat, or the nodes
+    would report the master lost before the controller reports the SYNC lost. (A lockstep
+    bench that stalls that long gets such a beat too; tests/scenarios/test_determinism.py
+    says what that does to a record.) Not python-can's send_periodic (DESIGN.md:
+    python-can-remote drops a node whose periodic task changes). `state` is the NMT state
+    byte it reports.
     """
 
     def __init__(
@@ -135,7 +135,6 @@ class HeartbeatProducer:
         self.state = HB_PRE_OPERATIONAL
         self._syncs = 0
         self._last_beat = -math.inf
-        self._last_sync = -math.inf
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -149,7 +148,6 @@ class HeartbeatProducer:
         """A SYNC was seen (notifier thread): beat when `sync_every` SYNCs have passed."""
         if self.sync_every is None or self._stop.is_set():
             return
-        self._last_sync = time.monotonic()
         self._syncs += 1
         if self._syncs % self.sync_every == 0:
             self.beat()
@@ -169,16 +167,13 @@ class HeartbeatProducer:
             self._thread = None
 
     def _run(self) -> None:
-        silence = SYNC_SILENCE_PERIODS * self.period
         while not self._stop.is_set():
-            # The wall-clock fallback (class docstring): a period without a beat, and SYNC
-            # silent for `silence` (or never seen).
-            now = time.monotonic()
-            idle = now - self._last_beat
-            if idle >= self.period and now - self._last_sync >= silence:
+            # The wall-clock fallback (class docstring): a period without any beat.
+            idle = time.monotonic() - self._last_beat
+            if idle >= self.period:
                 self.beat()
                 idle = 0.0
-            self._stop.wait(max(self.period - idle, self.period / 4))
+            self._stop.wait(self.period - idle)
 
 
 @dataclass

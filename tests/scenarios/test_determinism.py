@@ -7,10 +7,12 @@ boot advances one SYNC each time the controller is quiet, the control phase wait
 the controller's set-points after every SYNC, and the sensors' noise, random walk and drift
 restart at the control start (hil/bench/runner.py). `comparable` drops only wall-clock
 fields, run paths and the bridge's port. One thing stays on the wall clock by design: when
-no SYNC has come for 0.15 s the controller's heartbeat beats on the wall clock (a real bus
-without SYNC still needs it, controller/master/boot.py), so a machine that stalls both
-processes that long adds one heartbeat frame to one run; the bus-load columns may then
-differ by that frame (≤ 65 bits in a 100 ms window), every other value is identical.
+no SYNC-driven beat came for 0.1 s the controller's heartbeat beats on the wall clock (a
+real bus whose SYNC stops still needs it, controller/master/boot.py), so a machine that
+stalls both processes that long adds (or moves) heartbeat frames in one run. So the test
+compares the records and the series' values exactly, and the bus-load columns within the
+extra heartbeats the two host-bus logs hold, at least two (a beat added in one run and one
+moved in the other; ≤ 65 bits each in a 100 ms window).
 
 Real time vs lockstep: in real time the controller answers well inside the 50 ms period,
 so the same frames reach the devices at the same SYNCs and the runs agree; what can
@@ -28,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import can
 import numpy as np
 import pytest
 
@@ -40,6 +43,7 @@ pytestmark = pytest.mark.xdist_group("bench")
 # A heartbeat frame (1 data byte: at most 65 bits with stuffing) in a 100 ms window at
 # 1 Mbit/s, in % of the bus.
 ONE_HEARTBEAT_PERCENT = 100.0 * 65 / (0.1 * 1_000_000) + 1e-9
+CONTROLLER_HEARTBEAT = 0x77F
 SHORT_S = 12.0  # s of bench time: capture at 3 s, 9 s of tightening and force build-up
 FORCE_TOLERANCE_N = 10.0
 
@@ -67,6 +71,13 @@ def _document(record: RunRecord) -> dict:
     return comparable(json.loads((record.location / "record.json").read_text()))
 
 
+def _beats(record: RunRecord) -> int:
+    """How many controller heartbeats (0x77F) the host bus log holds."""
+    assert record.location is not None
+    log = can.LogReader(str(record.location / record.bus_logs["host"]))
+    return sum(1 for msg in log if msg.arbitration_id == CONTROLLER_HEARTBEAT)
+
+
 def _series(record: RunRecord) -> Series:
     assert record.location is not None and record.series_path is not None
     return Series.from_csv(record.location / record.series_path)
@@ -78,11 +89,13 @@ def test_two_lockstep_runs_give_identical_records(hil_run_scenario) -> None:
     assert _document(first) == _document(second)
     a, b = _series(first), _series(second)
     assert a.names == b.names and len(a) == len(b) == round(SHORT_S / 0.05)
+    # The controller's wall-clock heartbeats (module docstring) are the one difference the
+    # bus-load columns may show: one more or one moved per window, in either run.
+    extra = max(abs(_beats(first) - _beats(second)), 2)
     for name in a.names:
         x, y = a.column(name), b.column(name)
-        if name.startswith("load_"):
-            # One frame may differ (module docstring): the controller's wall-clock heartbeat.
-            assert np.max(np.abs(x - y)) <= ONE_HEARTBEAT_PERCENT, name
+        if name.startswith("load_"):  # those beats, and nothing else, may differ
+            assert np.max(np.abs(x - y)) <= extra * ONE_HEARTBEAT_PERCENT, name
         else:
             assert np.array_equal(x, y, equal_nan=True), name
 
