@@ -49,6 +49,7 @@ from hil.plant.arm_data import load_dh_table
 from hil.plant.dh_chain import DHChain
 from hil.plant.docking import DockingEnvironment, DockingParameters, DockingSample
 from hil.plant.world import DockingWorld
+from hil.scenario.events import Event
 from hil.topology import Topology
 
 BOOT_QUIET_S = 0.02  # s of wall clock with nothing from the controller: it waits for SYNC
@@ -107,14 +108,6 @@ class BenchSettings:
     # event) the reel stops pulling, as a real mechanism told by the same bus would.
     reel_interlock: bool = True
     after_exit_s: float = 1.0  # s of SYNC time the bench goes on after the controller exits
-
-
-@dataclass
-class Event:
-    name: str
-    t: float
-    cycle: int
-    detail: str = ""
 
 
 @dataclass

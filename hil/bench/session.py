@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +43,7 @@ from hil.scenario import (
     evaluate_all,
     outcome,
 )
-from hil.scenario.events import Event
+from hil.scenario.spec import thaw
 from hil.topology import Topology, load_topology
 
 Progress = Callable[[str], None]
@@ -100,7 +100,7 @@ def build_settings(scenario: Scenario, directory: Path,
         depth = round(ref.comm_delay_s / period_s)
     topology = start_pose_topology(with_queue_depth(topology, depth), ref.start_joint_angles)
     overrides = deep_merge(plant_controller_overrides(ref, docking, depth, period_s),
-                           _plain(scenario.controller.overrides))
+                           thaw(scenario.controller.overrides))
     config = derive_controller_config(directory / "controller.yaml", overrides,
                                       scenario.controller_config_path())
     stop = scenario.stop
@@ -122,14 +122,6 @@ def build_settings(scenario: Scenario, directory: Path,
     return settings, ref, topology
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    return value
-
-
 def _series(result: BenchResult) -> Series:
     series = Series()
     for row in result.rows:
@@ -138,7 +130,7 @@ def _series(result: BenchResult) -> Series:
 
 
 def _events(result: BenchResult) -> EventLog:
-    return EventLog(Event(e.name, e.t, e.cycle, e.detail) for e in result.events)
+    return EventLog(result.events)
 
 
 def run_scenario(

@@ -156,12 +156,12 @@ def _freeze(value: Any) -> Any:
     return value
 
 
-def _thaw(value: Any) -> Any:
+def thaw(value: Any) -> Any:
     """The plain dict/list form of :func:`_freeze` (YAML- and JSON-ready)."""
     if isinstance(value, Mapping):
-        return {k: _thaw(v) for k, v in value.items()}
+        return {k: thaw(v) for k, v in value.items()}
     if isinstance(value, tuple | list):
-        return [_thaw(v) for v in value]
+        return [thaw(v) for v in value]
     return value
 
 
@@ -238,7 +238,7 @@ class TimelineEntry:
         out: dict[str, Any] = {"at": self.at.to_mapping(), "action": self.action}
         if self.fault is not None:
             out["fault"] = self.fault
-        out["args"] = _thaw(self.args)
+        out["args"] = thaw(self.args)
         return out
 
 
@@ -306,14 +306,14 @@ class Scenario:
                 "topology": bench.topology,
                 "mode": bench.mode,
                 "plant": bench.plant,
-                "plant_overrides": _thaw(bench.plant_overrides),
+                "plant_overrides": thaw(bench.plant_overrides),
                 "seed": bench.seed,
                 "duration": bench.duration,
                 "queue_depth": bench.queue_depth,
             },
             "controller": {
                 "config": self.controller.config,
-                "overrides": _thaw(self.controller.overrides),
+                "overrides": thaw(self.controller.overrides),
                 "argv": None if self.controller.argv is None else list(self.controller.argv),
             },
             "stop": {"on": self.stop.on},
@@ -323,7 +323,7 @@ class Scenario:
         if self.stop.on == "event":
             out["stop"].update(event=self.stop.event, after=self.stop.after)
         if self.sweep is not None:
-            out["sweep"] = {"key": self.sweep.key, "values": _thaw(self.sweep.values)}
+            out["sweep"] = {"key": self.sweep.key, "values": thaw(self.sweep.values)}
         return out
 
     def expand(self) -> list[Scenario]:
@@ -336,7 +336,7 @@ class Scenario:
         children = []
         for index, value in enumerate(self.sweep.values):
             data = copy.deepcopy(base)
-            plain = _thaw(value)
+            plain = thaw(value)
             where = f"sweep.values[{index}] ({key} = {plain!r})"
             try:
                 _set_dotted(data, key)[key.rsplit(".", 1)[-1]] = plain
