@@ -199,7 +199,10 @@ def build_emulated_arm(
                 config = spec.config(channel)
             configs[spec.name] = config
             bitrates[spec.name] = config.bitrate or spec.bitrate
-            hubs[spec.name] = loop.add_hub(spec.name, open_bus(config), own_bus=True)
+            bus = (own_bridge.open_attached_bus()
+                   if own_bridge is not None and spec.name == topology.host_bus
+                   else open_bus(config))
+            hubs[spec.name] = loop.add_hub(spec.name, bus, own_bus=True)
         store = ParameterStore()
         for spec in topology.nodes:
             nodes[spec.name] = _build_node(topology, spec, loop, hubs, configs, store)

@@ -27,7 +27,10 @@ from typing import Any
 
 import can
 from can_remote import RemoteServer
+from can_remote.server import ClientRequestHandler
+from can_remote.websocket import get_accept_key
 
+from hil.canopen.bridge_direct import AttachedBus, DirectClient, DirectFanout
 from hil.canopen.busconfig import BusConfig, open_bus, unique_virtual_channel
 
 __all__ = ["LoopbackBridge", "is_loopback_host"]
@@ -78,6 +81,42 @@ def _install_quiet_hook() -> None:
         threading.excepthook = _quiet_vanished_client
 
 
+_BINARY_PROTOCOL, _JSON_PROTOCOL = "can.binary+json.v1", "can.json.v1"
+
+
+class _Handler(ClientRequestHandler):
+    """python-can-remote's request handler; with an attached bus, the direct path
+    (hil/canopen/bridge_direct.py) serves the websocket instead of a virtual bus of its own."""
+
+    server: _TrackedRemoteServer
+
+    def start_websocket(self) -> None:
+        fanout = self.server.fanout
+        if fanout is None or fanout.bus is None:
+            super().start_websocket()
+            return
+        offered = [p.strip() for p in self.headers.get("Sec-WebSocket-Protocol",
+                                                        _JSON_PROTOCOL).split(",")]
+        protocol = _BINARY_PROTOCOL if _BINARY_PROTOCOL in offered else _JSON_PROTOCOL
+        self.send_response(101)
+        self.send_header("Upgrade", "WebSocket")
+        self.send_header("Connection", "Upgrade")
+        self.send_header("Sec-WebSocket-Accept", get_accept_key(self.headers["Sec-WebSocket-Key"]))
+        self.send_header("Sec-WebSocket-Protocol", protocol)
+        self.end_headers()
+        client = DirectClient(self.request, protocol == _BINARY_PROTOCOL, fanout,
+                              str(self.client_address[1]))
+        fanout.add(client)
+        try:
+            client.serve()
+        finally:
+            fanout.remove(client)
+            client.close(1000)
+            if client.writer is not None:
+                client.writer.join(5.0)
+        self.close_connection = True
+
+
 class _TrackedRemoteServer(RemoteServer):
     """RemoteServer that remembers its connections and threads so it can end them."""
 
@@ -85,7 +124,9 @@ class _TrackedRemoteServer(RemoteServer):
         self._track_lock = threading.Lock()
         self._connections: set[socket.socket] = set()
         self._client_threads: set[threading.Thread] = set()
+        self.fanout: DirectFanout | None = None
         super().__init__(host, port, **config)
+        self.RequestHandlerClass = _Handler
 
     def process_request(self, request: Any, client_address: Any) -> None:
         thread = threading.Thread(
@@ -191,6 +232,10 @@ class LoopbackBridge:
         forwarders = [p._send_thread for p in list(server.clients)]
         for protocol in list(server.clients):
             _close_client(protocol)
+        direct = server.fanout.clients if server.fanout is not None else ()
+        for client in direct:
+            client.close(1001, "bridge stopped")
+        forwarders += [c.writer for c in direct if c.writer is not None]
         connections, threads = server.tracked()
         for conn in connections:
             # Wakes a handler blocked in recv (also one still in its handshake).
@@ -237,7 +282,9 @@ class LoopbackBridge:
     @property
     def client_count(self) -> int:
         """Clients that completed the websocket handshake and hold a bus."""
-        return len(self._require().clients)
+        server = self._require()
+        direct = server.fanout.clients if server.fanout is not None else ()
+        return len(server.clients) + sum(1 for c in direct if c.requested)
 
     def bus_config(self) -> BusConfig:
         """The bus for other processes (or threads) reaching it through the websocket."""
@@ -249,6 +296,17 @@ class LoopbackBridge:
 
     def open_local_bus(self, **extra: Any) -> can.BusABC:
         return open_bus(self.local_config(), **extra)
+
+    def open_attached_bus(self) -> AttachedBus:
+        """The channel for the one in-process owner (the bench's hub) that should talk to
+        the clients without threads in between (bridge_direct.py). Clients connecting from
+        now on use that path; the virtual channel stays served for everyone else."""
+        server = self._require()
+        if server.fanout is not None and server.fanout.bus is not None:
+            raise RuntimeError(f"{self!r} already has an attached bus")
+        if server.fanout is None:
+            server.fanout = DirectFanout(f"virtual channel {self.channel!r} via {self.url}")
+        return AttachedBus(self.channel, server.fanout, **self.bus_kwargs)
 
     def open_remote_bus(self, **extra: Any) -> can.BusABC:
         return open_bus(self.bus_config(), **extra)

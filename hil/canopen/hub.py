@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import can
 
+from .bridge_direct import AttachedBus
+
 if TYPE_CHECKING:
     from .loop import EmulationLoop
 
@@ -111,6 +113,13 @@ class FrameHub:
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
         self._closed = False
+        # The bridge's own channel (bridge_direct.py): client frames come in batches
+        # without the reader thread, and what the loop thread sends is written to the
+        # clients when the loop waits — one write per client per step.
+        self._attached = bus if isinstance(bus, AttachedBus) else None
+        if self._attached is not None:
+            self._attached.set_sink(self._post_from_bus)
+            loop.add_idle_hook(self._attached.flush)
         if reader:
             self.start_reader()
 
@@ -230,7 +239,10 @@ class FrameHub:
                     self._report(f"hub {self.name}: handler for 0x{key:03X}", exc)
         if direction == TX:
             try:
-                self.bus.send(msg)
+                if self._attached is not None and self.loop.is_loop_thread():
+                    self._attached.send_held(msg)
+                else:
+                    self.bus.send(msg)
             except Exception as exc:  # closed bus, full queue, bus-off: count, keep going
                 self.send_errors += 1
                 if self.send_errors == 1 or self.send_errors % 1000 == 0:
@@ -269,9 +281,22 @@ class FrameHub:
             if msg is not None:
                 put((receive, msg))
 
+    def _post_from_bus(self, msgs: list[can.Message]) -> None:
+        """Frames the bus pushes itself (an attached bridge bus, any thread): one inbox
+        item per batch, so a client's burst costs the loop one wake-up."""
+        self.loop.inbox.put((self._receive_all, msgs))
+
+    def _receive_all(self, msgs: list[can.Message]) -> None:
+        for msg in msgs:
+            self.receive(msg)
+
     def close(self, timeout_s: float = 2.0) -> None:
         """Stop the reader thread (the loop shuts the bus down if it owns it)."""
         self._closed = True
+        if self._attached is not None:
+            self._attached.set_sink(None)
+            self.loop.remove_idle_hook(self._attached.flush)
+            self._attached.flush()
         self._stop.set()
         reader, self._reader = self._reader, None
         if reader is not None and reader is not threading.current_thread():

@@ -50,6 +50,31 @@ InboxItem = tuple[Callable[[Any], Any], Any]
 StopReason = Literal["cycles", "until", "stopped", "idle"]
 
 
+class Inbox(queue.Queue[InboxItem]):
+    """The loop's inbox. Hooks added with `EmulationLoop.add_idle_hook` run whenever the
+    loop thread waits on the inbox (a blocking get) and when it gives the loop up (the end
+    of a manual-mode call): the moment a step is over, to hand on what the step batched
+    (an attached bridge bus writes a cycle's frames at once)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.before_wait: tuple[Callable[[], None], ...] = ()
+        self.on_hook_error: Callable[[str, BaseException], None] | None = None
+
+    def get(self, block: bool = True, timeout: float | None = None) -> InboxItem:
+        if block and self.before_wait:  # also with items queued: they may take a while
+            self.run_hooks()
+        return super().get(block, timeout)
+
+    def run_hooks(self) -> None:
+        for hook in self.before_wait:
+            try:
+                hook()
+            except Exception as exc:
+                if self.on_hook_error is not None:
+                    self.on_hook_error(f"idle hook {hook!r}", exc)
+
+
 @dataclass(frozen=True)
 class LoopError:
     """An exception caught in the loop thread, with where it happened."""
@@ -167,7 +192,8 @@ class EmulationLoop:
 
     def __init__(self, *, start_us: int = 0) -> None:
         self.clock = BenchClock(start_us, on_error=self._timer_error)
-        self.inbox: queue.Queue[InboxItem] = queue.Queue()
+        self.inbox = Inbox()
+        self.inbox.on_hook_error = self.report_error
         self._inbox_items = self.inbox.queue  # deque: cheap emptiness check on the hot path
         self.hubs: dict[str, FrameHub] = {}
         self._owned_buses: list[can.BusABC] = []
@@ -198,6 +224,14 @@ class EmulationLoop:
         if own_bus:
             self._owned_buses.append(bus)
         return hub
+
+    def add_idle_hook(self, hook: Callable[[], None]) -> None:
+        """Run `hook()` in the loop thread each time it is about to wait for the inbox."""
+        self.inbox.before_wait = (*self.inbox.before_wait, hook)
+
+    def remove_idle_hook(self, hook: Callable[[], None]) -> None:
+        """Remove a hook added with :meth:`add_idle_hook` (idempotent)."""
+        self.inbox.before_wait = tuple(h for h in self.inbox.before_wait if h != hook)
 
     # -- errors --------------------------------------------------------------------------
 
@@ -289,7 +323,12 @@ class EmulationLoop:
         # an answer among it), then give the loop up.
         with self._state_lock:
             self._drain()
+            self.inbox.run_hooks()  # manual mode never waits: hand on what it batched
             self._owner = None
+
+    def is_loop_thread(self) -> bool:
+        """True in the thread acting as the loop right now (its waits run the idle hooks)."""
+        return self._owner == threading.get_ident()
 
     @property
     def running(self) -> bool:
