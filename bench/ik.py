@@ -8,7 +8,11 @@ One run measures, with a fixed seed and after warming up (numba compiles exclude
     with the numpy FK of fk.py, and how often the generating q is among the branches;
   - a numeric baseline: damped least squares with the geometric Jacobian of fk.py and θ2
     locked (the same 6-unknown problem), warm start (seed = q ± 0.1 rad) and cold starts
-    (seed = zeros, seed = random): time per solve, success rate, generating-branch rate.
+    (seed = zeros, seed = random): time per solve, success rate, generating-branch rate;
+  - the controller's per-cycle path in the docking (tighten) phase, replayed from a
+    closed-loop synthetic docking: `CartesianToJoint.solve` and `ControlCycle.step` per
+    call, each beside the same with the converter on `select_branch(solve_ik(…))` (the
+    path before the one-call kernel; the set-points are checked to be identical).
 Timings are best-of and median-of several repeats; the machine may be shared, so the load
 average is printed with the table.
 """
@@ -16,6 +20,7 @@ average is printed with the table.
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import os
 import platform
@@ -27,15 +32,21 @@ import numba
 import numpy as np
 
 from controller.arm_model import ArmModel, load_arm_model
+from controller.config import ControllerConfig, load_config
+from controller.control.ft_processing import FtCalibration
+from controller.control.trajectory import STEP_SLACK, CartesianToJoint, JointCommand
 from controller.kinematics.fk import forward_kinematics, jacobian
 from controller.kinematics.ik import (
     ORIENTATION_TOL,
     POSITION_TOL,
+    select_branch,
     solve_ik,
     solve_ik_arrays,
     solve_ik_batch,
 )
 from controller.kinematics.pose import pose_error
+from controller.runtime.cycle import ControlCycle, CycleInputs, warm_up
+from controller.runtime.pdo_io import AxisFeedback
 
 SEED = 20240611
 ROUND_TRIP_POSES = 100_000
@@ -48,6 +59,11 @@ DLS_MAX_ITERATIONS = 200
 DLS_DAMPING = 0.05  # λ far from the solution (m, rad mixed: the arm is metres long)
 DLS_FINE = 1e-3  # below this error norm, λ → 0 (Gauss–Newton) to converge to 1e-9
 DLS_MAX_STEP = 0.3  # rad per iteration, for the cold starts
+TIGHTEN_CYCLES = 1000  # docking cycles replayed per repeat (50 s of the pull-in)
+CONTACT_FORCE = 40.0  # N along the docking axis once the bias is captured: a capture
+CYCLE_ROW = "controller cycle (ControlCycle.step) per call"
+SOLVE_ROW = "CartesianToJoint.solve per call"
+BASELINE = ", on select_branch(solve_ik)"
 
 
 @dataclass
@@ -146,15 +162,16 @@ def _format(value: float | None, kind: str) -> str:
 
 
 def print_table(rows: list[Row]) -> None:
+    width = max(42, *(len(row.method) for row in rows))
     header = (
-        f"{'method':<42} {'N':>7} {'µs/solve':>9} {'(median)':>9} {'solves/s':>12} "
+        f"{'method':<{width}} {'N':>7} {'µs/solve':>9} {'(median)':>9} {'solves/s':>12} "
         f"{'success':>8} {'gen.branch':>10} {'max pos err':>11} {'max rot err':>11}"
     )
     print(header)
     print("-" * len(header))
     for row in rows:
         print(
-            f"{row.method:<42} {row.n:>7} {_format(row.us_best, 'us'):>9} "
+            f"{row.method:<{width}} {row.n:>7} {_format(row.us_best, 'us'):>9} "
             f"{_format(row.us_median, 'us'):>9} {_format(row.per_second, 'rate'):>12} "
             f"{_format(row.success, 'fraction'):>8} {_format(row.generating, 'fraction'):>10} "
             f"{_format(row.position_error, 'err'):>11} {_format(row.rotation_error, 'err'):>11}"
@@ -164,6 +181,120 @@ def print_table(rows: list[Row]) -> None:
 def _generating_found(q_branches: np.ndarray, valid: np.ndarray, q: np.ndarray) -> np.ndarray:
     distance = np.max(np.abs(_wrapped(q_branches - q[:, None, :])), axis=-1)
     return np.any(valid & (distance <= GENERATING_TOL), axis=-1)
+
+
+class ComposedConverter(CartesianToJoint):
+    """The baseline: `solve` as select_branch of solve_ik, then the step limit (what
+    CartesianToJoint did before its one-call path; the same answers, more Python)."""
+
+    def solve(self, pose: np.ndarray, q_current: np.ndarray) -> JointCommand:
+        q_now = np.asarray(q_current, dtype=np.float64)
+        if q_now.shape != (7,) or not np.all(np.isfinite(q_now)):
+            return JointCommand(None, f"invalid current joints {q_current!r}")
+        solution = solve_ik(self.arm, pose, float(q_now[1]))
+        selection = select_branch(self.arm, solution, q_now,
+                                  singularity_margin=self.singularity_margin)  # fmt: skip
+        if not selection.ok or selection.q is None:
+            return JointCommand(None, f"IK: {selection.reason.value}", selection=selection.reason)
+        q = np.array(selection.q)
+        step = q - q_now
+        if np.any(np.abs(step) > self.max_step * (1.0 + STEP_SLACK)):
+            j = int(np.argmax(np.abs(step) / self.max_step))
+            return JointCommand(None, f"step limit: joint {j + 1}", step=step,
+                                branch=selection.index, selection=selection.reason)  # fmt: skip
+        return JointCommand(q, "ok", step=step, branch=selection.index, selection=selection.reason)
+
+
+def docking_workload(
+    config: ControllerConfig,
+) -> tuple[ControlCycle, list[CycleInputs], list[tuple[np.ndarray, np.ndarray]]]:
+    """A ControlCycle entering the tighten phase, the inputs of its next TIGHTEN_CYCLES
+    cycles, and the (pose, joints) of the converter calls they make.
+
+    A closed loop with an ideal arm (every axis reports the last set-point) starting at the
+    pre-dock joints and a sensor reading CONTACT_FORCE along the docking axis once the bias
+    is captured: boot, approach, bias and capture pass, then the tighten cycles are
+    recorded, to be replayed on copies of the cycle (the outputs are deterministic).
+    """
+    calibration = FtCalibration.from_device(2, 3, 10_000, 10_000)
+    cycle = ControlCycle(config, calibration)
+    cycle.start(0, 0.0)
+    nodes = {node.node_id: 0.05 for node in config.nodes}
+    sign = -1.0 if config.ft.reading == "arm_on_effector" else 1.0
+    sensor_z = np.asarray(config.ft.sensor_axes, dtype=float)[2, 2]  # R_TS is diagonal here
+    q = np.array(config.docking.pre_dock_joints)
+    start, inputs, solves = None, [], []
+    solve = cycle.converter.solve
+
+    def recorded(pose: np.ndarray, q_now: np.ndarray) -> JointCommand:
+        if start is not None:
+            solves.append((pose.copy(), np.array(q_now)))
+        return solve(pose, q_now)
+
+    cycle.converter.solve = recorded  # type: ignore[method-assign]
+    for k in range(1, 100_000):
+        force = CONTACT_FORCE if cycle.ft.bias.ready else 0.0
+        counts = (0, 0, round(force / (sign * sensor_z) * 10_000), 0, 0, 0)
+        step_inputs = CycleInputs(
+            cycle=k, t=k * config.period,
+            axes=tuple(AxisFeedback(0x1237, axis.to_counts(float(a)), 7)
+                       for axis, a in zip(config.axes, q, strict=True)),
+            ft_counts=counts, ft_status=0, ft_counter=k, heartbeat_age=nodes, sync_age=0.01,
+        )  # fmt: skip
+        if cycle.state == "tighten" and start is None:
+            start = copy.deepcopy(cycle)
+            del start.converter.solve  # the copy solves without recording
+        if start is not None:
+            inputs.append(step_inputs)
+        q = cycle.step(step_inputs).setpoint
+        if cycle.finished or len(inputs) == TIGHTEN_CYCLES:
+            break
+    if start is None or len(inputs) < TIGHTEN_CYCLES:
+        raise RuntimeError(f"the synthetic docking did not run {TIGHTEN_CYCLES} tighten cycles")
+    return start, inputs, solves
+
+
+def controller_rows(config: ControllerConfig) -> list[Row]:
+    """The per-cycle path, each row beside its baseline on select_branch(solve_ik)."""
+    warm_up(config)
+    start, inputs, solves = docking_workload(config)
+    fast, composed = CartesianToJoint.from_config(config), ComposedConverter.from_config(config)
+
+    def fresh(converter: CartesianToJoint) -> ControlCycle:
+        cycle = copy.deepcopy(start)
+        cycle.converter = copy.deepcopy(converter)
+        return cycle
+
+    def replay(cycle: ControlCycle, times: list[int] | None = None) -> list[np.ndarray]:
+        setpoints = []
+        for step_inputs in inputs:
+            began = time.perf_counter_ns()
+            setpoints.append(cycle.step(step_inputs).setpoint)
+            if times is not None:
+                times.append(time.perf_counter_ns() - began)
+        return setpoints
+
+    ours, theirs = replay(fresh(fast)), replay(fresh(composed))
+    if not all(np.array_equal(a, b) for a, b in zip(ours, theirs, strict=True)):
+        raise RuntimeError("the one-call converter changed the set-points")
+
+    def solve_loop(converter: CartesianToJoint, times: list[int]) -> None:
+        for pose, q in solves:
+            began = time.perf_counter_ns()
+            converter.solve(pose, q)
+            times.append(time.perf_counter_ns() - began)
+
+    rows = []
+    for name, run in ((SOLVE_ROW, solve_loop), (CYCLE_ROW, lambda c, t: replay(fresh(c), t))):
+        for label, converter in ((BASELINE, composed), ("", fast)):
+            medians = []  # per repeat: the median µs of one call
+            for _ in range(REPEATS):
+                times: list[int] = []
+                run(converter, times)
+                medians.append(1e-3 * float(np.median(times)))
+            best, median = min(medians), float(np.median(medians))
+            rows.append(Row(name + label, 1, best, median, 1e6 / median))
+    return rows
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -292,6 +423,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 1.0 / seconds.mean(), successes / trials, generating / trials, *worst)
         )  # fmt: skip
 
+    # The controller's per-cycle path, replayed from a synthetic docking.
+    rows.extend(controller_rows(load_config()))
+
     print(f"IK benchmark — arm {arm.name}, seed {seed}, {time.strftime('%Y-%m-%d %H:%M %Z')}")
     print(_machine())
     print_table(rows)
@@ -301,7 +435,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "over the trials. solves/s for batches: poses per second. success: at least one valid "
         "branch (analytic) / converged to 1e-9 m and 1e-9 rad in "
         f"{DLS_MAX_ITERATIONS} iterations (DLS). gen.branch: the generating q recovered "
-        f"within {GENERATING_TOL:g} rad."
+        f"within {GENERATING_TOL:g} rad. The controller rows: the median µs of one call "
+        f"over {TIGHTEN_CYCLES} tighten-phase cycles of a synthetic docking (ideal arm, "
+        f"{CONTACT_FORCE:g} N along the docking axis), best and median of {REPEATS} replays."
     )
     return _verdicts(rows)
 
@@ -312,11 +448,15 @@ def _verdicts(rows: list[Row]) -> int:
     scalar = by_method[("analytic solve_ik_arrays (8 branches)", 1)].us_best or float("inf")
     batched = by_method[("analytic solve_ik_batch (threads)", 100_000)].per_second or 0.0
     round_trip = by_method[("analytic round trip, numpy FK check", ROUND_TRIP_POSES)]
+    solve = by_method[(SOLVE_ROW, 1)].us_median or float("inf")
+    cycle = by_method[(CYCLE_ROW, 1)].us_median or float("inf")
     checks = [
         ("scalar IK, all 8 branches", f"{scalar:.2f} µs/solve", "≤ 10 µs", scalar <= 10.0),
         ("batched IK at N = 1e5", f"{batched:,.0f} poses/s", "≥ 1,000,000", batched >= 1e6),
         ("round-trip error over 1e5 poses", f"{round_trip.position_error:.1e} m", "≤ 1e-9 m",
          (round_trip.position_error or 0.0) <= 1e-9),
+        ("CartesianToJoint.solve, docking", f"{solve:.1f} µs/call", "≤ 100 µs", solve <= 100.0),
+        ("ControlCycle.step, docking", f"{cycle:.1f} µs/call", "≤ 200 µs", cycle <= 200.0),
     ]  # fmt: skip
     print("\ntargets")
     for name, value, target, ok in checks:

@@ -26,13 +26,19 @@ from controller.kinematics import ik_kernel
 from controller.kinematics.fk import forward_kinematics, joint_frames
 from controller.kinematics.ik import (
     DEFAULT_THETA2_STEP,
+    LIMIT_SLACK,
     ORIENTATION_TOL,
     POSITION_TOL,
     SINGULARITY_TOL,
+    TWO_PI,
+    BranchSelector,
     IKReason,
     IKSolution,
+    Selection,
     SelectionReason,
+    nearest_equivalents,
     select_branch,
+    solve_and_select,
     solve_ik,
     solve_ik_arrays,
     solve_ik_batch,
@@ -302,6 +308,8 @@ def _everything_survives(pose: np.ndarray, theta2: float) -> IKSolution:
     seed[1] = theta2 if math.isfinite(theta2) else 0.0
     selection = select_branch(ARM, solution, seed)
     assert selection.ok == (selection.q is not None)
+    if math.isfinite(theta2):  # the fused path solves at θ2 = seed[1]
+        _assert_same_selection(solve_and_select(ARM, pose, seed), selection)
     result = solve_with_theta2_search(ARM, pose, seed, max_span=math.radians(5.0))
     assert result.selection.ok == (result.selection.q is not None)
     batch = solve_ik_batch(ARM, pose[None], theta2)
@@ -485,6 +493,157 @@ def test_shapes_are_checked() -> None:
     assert empty.q.shape == (0, 8, 7)
 
 
+# --- the fused solve and selection (BranchSelector, solve_and_select) -----------------------
+
+lower_limit = np.full(7, -1.0)
+lower_limit[1] = ARM.lower_limit[1]
+NARROW = dataclasses.replace(ARM, lower_limit=lower_limit, upper_limit=-lower_limit)
+jump_tolerances = st.one_of(
+    st.none(),
+    st.sampled_from([0.0, 1e-9, math.inf]),
+    st.floats(0.0, 1.0),
+    st.tuples(*[st.floats(0.0, 0.5)] * 7).map(np.array),
+)
+margins = st.sampled_from([0.0, 1e-7, 1e-3, 0.1, 0.5])
+seed_noise = st.tuples(*[st.floats(-0.1, 0.1)] * 7).map(np.array)
+
+
+def _assert_same_selection(got: Selection, expected: Selection) -> None:
+    assert (got.reason, got.index) == (expected.reason, expected.index)
+    assert got.distance == expected.distance
+    if expected.q is None:
+        assert got.q is None
+    else:  # bit for bit, signed zeros included
+        assert got.q is not None and got.q.tobytes() == expected.q.tobytes()
+        assert not got.q.flags.writeable
+
+
+def _seed_for(q: np.ndarray, kind: str, noise: np.ndarray, other: np.ndarray) -> np.ndarray:
+    if kind == "near":
+        return q + noise
+    if kind == "wrapped":  # the same joints 2π away on some axes
+        return q + TWO_PI * np.sign(np.round(noise * 10.0)) + noise * 1e-3
+    if kind == "far":
+        return q + 30.0 * noise
+    return other
+
+
+seed_kinds = st.sampled_from(["near", "wrapped", "far", "other"])
+
+
+@settings()
+@given(joint_vectors, seed_kinds, seed_noise, joint_vectors, jump_tolerances, margins,
+       st.sampled_from([ARM, NARROW]))  # fmt: skip
+def test_fused_selection_equals_select_branch_of_solve_ik(
+    q: np.ndarray, kind: str, noise: np.ndarray, other: np.ndarray,
+    jump: float | np.ndarray | None, margin: float, arm,
+) -> None:  # fmt: skip
+    """The controller's one-call path gives select_branch(solve_ik(pose, seed[1]), seed)'s
+    Selection, bit for bit: same branch, same mapped q, same reason."""
+    pose = forward_kinematics(ARM, q)
+    seed = _seed_for(q, kind, noise, other)
+    expected = select_branch(arm, solve_ik(arm, pose, seed[1]), seed, jump,
+                             singularity_margin=margin)  # fmt: skip
+    _assert_same_selection(
+        solve_and_select(arm, pose, seed, jump, singularity_margin=margin), expected
+    )
+    selector = BranchSelector(arm, jump)
+    for _ in range(2):  # the kept arrays are overwritten, never reused as results
+        _assert_same_selection(selector.select(pose, seed, singularity_margin=margin), expected)
+        chosen = np.empty(7)
+        branch, distance, reason = selector.choose(pose, seed, margin, chosen)
+        assert (reason, branch if branch >= 0 else None) == (expected.reason, expected.index)
+        assert distance == expected.distance
+        if expected.q is not None:
+            assert chosen.tobytes() == expected.q.tobytes()
+
+
+def _brute_force(arm, solution: IKSolution, seed: np.ndarray,
+                 jump: np.ndarray, margin: float) -> tuple[SelectionReason, int | None, list]:
+    """The selection rules of the ik module docstring, the slow way: every 2π-equivalent
+    within three turns, tested against the limits one by one (a seed exactly halfway
+    between two takes the even multiple of 2π, as np.rint rounds)."""
+    best, best_distance, mapped_best = None, math.inf, []
+    reached = 0  # 1: a valid branch, 2: … outside the margin, 3: … inside the limits
+    for b in solution.branches:
+        if not b.valid:
+            continue
+        reached = max(reached, 1)
+        measures = dataclasses.astuple(b.singularity)
+        if margin > 0 and not all(abs(m) >= margin for m in measures):
+            continue
+        reached = max(reached, 2)
+        mapped = []
+        for j, angle in enumerate(b.q.tolist()):
+            options = [(abs(angle + TWO_PI * k - seed[j]), k % 2, angle + TWO_PI * k)
+                       for k in range(-3, 4)
+                       if arm.lower_limit[j] - LIMIT_SLACK - angle <= TWO_PI * k
+                       <= arm.upper_limit[j] + LIMIT_SLACK - angle]  # fmt: skip
+            if not options:
+                break
+            mapped.append(min(options)[2])
+        else:
+            reached = 3
+            steps = [abs(a - s) for a, s in zip(mapped, seed.tolist(), strict=True)]
+            within = all(step <= tol for step, tol in zip(steps, jump, strict=True))
+            if within and max(steps) < best_distance:
+                best, best_distance, mapped_best = b.index, max(steps), mapped
+    if best is not None:
+        return SelectionReason.OK, best, mapped_best
+    codes = [b.reason for b in solution.branches]
+    why = SelectionReason
+    if reached:
+        outcome = (why.LOCKED_JOINT_SINGULAR, why.JOINT_LIMITS, why.JUMP_TOO_LARGE)[reached - 1]
+    elif all(c is IKReason.INVALID_INPUT for c in codes):
+        outcome = why.INVALID_INPUT
+    elif IKReason.SINGULAR in codes:
+        outcome = why.LOCKED_JOINT_SINGULAR
+    elif IKReason.RESIDUAL_TOO_LARGE in codes:
+        outcome = why.RESIDUAL_TOO_LARGE
+    else:
+        outcome = why.NO_SOLUTION_OUT_OF_REACH
+    return outcome, None, []
+
+
+@settings()
+@given(joint_vectors, seed_kinds, seed_noise, joint_vectors, jump_tolerances, margins,
+       st.sampled_from([ARM, NARROW]), st.sampled_from([0, 0, 0, 1, 2, 3]))  # fmt: skip
+def test_selection_follows_the_documented_rules(
+    q: np.ndarray, kind: str, noise: np.ndarray, other: np.ndarray,
+    jump: float | np.ndarray | None, margin: float, arm, spoiler: int,
+) -> None:  # fmt: skip
+    """The selection kernel against a brute-force reading of the rules (module docstring)."""
+    pose = forward_kinematics(ARM, q)
+    seed = _seed_for(q, kind, noise, other)
+    theta2 = float(seed[1])
+    if spoiler == 1:
+        pose[1, 3] = math.nan
+    elif spoiler == 2:
+        theta2 = math.pi / 2  # locked-θ2 singular
+    elif spoiler == 3:
+        pose[:3, 3] = [50.0, 0.0, 0.0]  # out of reach
+    solution = solve_ik(arm, pose, theta2)
+    selection = select_branch(arm, solution, seed, jump, singularity_margin=margin)
+    tolerance = np.broadcast_to(math.inf if jump is None else jump, (7,)).tolist()
+    reason, index, mapped = _brute_force(arm, solution, seed, tolerance, margin)
+    assert (selection.reason, selection.index) == (reason, index)
+    if index is not None:
+        assert selection.q is not None and selection.q.tolist() == mapped
+
+
+def test_nearest_equivalents_broadcasts_like_numpy() -> None:
+    """The public helper maps any shape with the kernels' rule (NaN stays NaN, never fits)."""
+    q = np.array([[0.5, 4.0, -4.5, math.nan], [7.0, -7.0, 0.0, 1.0]])
+    mapped, fits = nearest_equivalents(q, 0.0, -4.7, 4.7)
+    assert mapped.shape == q.shape and fits.tolist() == [False, True]
+    np.testing.assert_array_equal(mapped[1], [7.0 - TWO_PI, -7.0 + TWO_PI, 0.0, 1.0])
+    np.testing.assert_array_equal(mapped[0, :3], [0.5, 4.0 - TWO_PI, -4.5 + TWO_PI])
+    assert math.isnan(mapped[0, 3])
+    wide, fits_wide = nearest_equivalents(np.array([1.0, 1.0]), np.array([7.0, -5.0]), -10.0, 10.0)
+    np.testing.assert_array_equal(wide, [1.0 + TWO_PI, 1.0 - TWO_PI])
+    assert fits_wide
+
+
 # --- the kernel's own numerics ----------------------------------------------------------------
 
 
@@ -523,13 +682,15 @@ def test_pure_python_kernel_agrees(tmp_path) -> None:
     script = (
         "import json, sys, numpy as np\n"
         "from controller.arm_model import load_arm_model\n"
-        "from controller.kinematics.ik import solve_ik_arrays\n"
+        "from controller.kinematics.ik import solve_and_select, solve_ik_arrays\n"
         "arm = load_arm_model()\n"
         "out = []\n"
         "for pose, theta2 in json.load(open(sys.argv[1])):\n"
         "    q, valid, residual, measures, reason = solve_ik_arrays(arm, np.array(pose), theta2)\n"
+        "    seed = np.array([0.25, theta2, 0.85, 1.15, -0.75, 0.45, 0.25])\n"
+        "    s = solve_and_select(arm, np.array(pose), seed, singularity_margin=1e-3)\n"
         "    out.append([q.tolist(), valid.tolist(), residual.tolist(), measures.tolist(),"
-        " reason.tolist()])\n"
+        " reason.tolist(), s.reason.name, s.index, None if s.q is None else s.q.tolist()])\n"
         "print(json.dumps(out))\n"
     )
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
@@ -539,7 +700,7 @@ def test_pure_python_kernel_agrees(tmp_path) -> None:
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     pure = json.loads(done.stdout)  # Python's json reads NaN back
-    for (pose, theta2), (q_py, valid_py, residual_py, measures_py, reason_py) in zip(
+    for (pose, theta2), (q_py, valid_py, residual_py, measures_py, reason_py, *chosen) in zip(
         cases, pure, strict=True
     ):
         q_jit, valid_jit, residual_jit, measures_jit, reason_jit = solve_ik_arrays(
@@ -548,3 +709,10 @@ def test_pure_python_kernel_agrees(tmp_path) -> None:
         assert valid_jit.tolist() == valid_py and reason_jit.tolist() == reason_py
         for jit, py in ((q_jit, q_py), (residual_jit, residual_py), (measures_jit, measures_py)):
             np.testing.assert_allclose(jit, np.array(py), rtol=0, atol=1e-12, equal_nan=True)
+        seed = np.array([0.25, theta2, 0.85, 1.15, -0.75, 0.45, 0.25])
+        selection = solve_and_select(ARM, pose, seed, singularity_margin=1e-3)
+        reason_name, index, q_chosen = chosen
+        assert (selection.reason.name, selection.index) == (reason_name, index)
+        if selection.q is not None:
+            np.testing.assert_allclose(selection.q, q_chosen, rtol=0, atol=1e-12)
+    assert any(index is not None for *_, index, _ in pure)  # a selection was made

@@ -42,6 +42,7 @@ measured gap is available, clamped to [L0 − seat travel, L0] (`lever_arm_lengt
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from enum import Enum
@@ -49,6 +50,7 @@ from enum import Enum
 import numpy as np
 
 from controller.config import FtConfig
+from controller.control.frames import matmul
 
 AXIS_COUNT = 6
 U32_MODULO = 2**32
@@ -57,6 +59,8 @@ STATUS_RANGE_EXCEEDED = 1 << 30
 STATUS_ANY_ERROR = 1 << 31
 FORCE_UNIT_NEWTON = 2  # 0x2021:0x2F, ATI's unit-code table
 TORQUE_UNIT_NEWTON_METRE = 3  # 0x2021:0x30
+_ZEROS = np.zeros(AXIS_COUNT)
+_ZEROS.setflags(write=False)
 
 
 class SampleQuality(Enum):
@@ -149,8 +153,14 @@ class FtCalibration:
         raw = np.asarray(counts, dtype=np.float64)
         if raw.shape != (AXIS_COUNT,):
             raise ValueError(f"counts: expected shape ({AXIS_COUNT},), got {raw.shape}")
+        return raw / self._scale
+
+    @functools.cached_property
+    def _scale(self) -> np.ndarray:
+        """The counts per unit of each axis (built once; the fields are frozen)."""
         scale = np.array([self.counts_per_force] * 3 + [self.counts_per_torque] * 3)
-        return raw / scale
+        scale.setflags(write=False)
+        return scale
 
 
 class BiasCapture:
@@ -182,6 +192,10 @@ class BiasCapture:
         self._sum = np.zeros(AXIS_COUNT)
         self._count = 0
         self._bias = None
+
+    def remove(self, wrench: np.ndarray) -> np.ndarray:
+        """wrench − F_b (a new array; F_b is zeros until the capture is complete)."""
+        return wrench - (_ZEROS if self._bias is None else self._bias)
 
     def add(self, wrench: np.ndarray) -> bool:
         """Offer one unloaded fresh sample; returns True once F_b is available."""
@@ -215,7 +229,7 @@ def tool_wrench(wrench: np.ndarray, sensor_axes: np.ndarray, sign: float) -> np.
     """A sensor-frame wrench (6,) as F_c in tool axes: sign·(R_TS·F, R_TS·M)."""
     w = np.asarray(wrench, dtype=np.float64)
     r = np.asarray(sensor_axes, dtype=np.float64)
-    return sign * np.concatenate([r @ w[:3], r @ w[3:]])
+    return sign * np.concatenate([matmul(r, w[:3]), matmul(r, w[3:])])
 
 
 def lever_arm_length(
@@ -311,7 +325,7 @@ class FtProcessor:
         raw = self.calibration.to_wrench(counts)
         if self.capturing_bias and self.bias.add(raw):
             self.capturing_bias = False
-        sensor = raw - self.bias.bias
+        sensor = self.bias.remove(raw)
         at_contact = contact_from_sensor(sensor, lever_arm, self.contact_side)
         contact = tool_wrench(at_contact, self.sensor_axes, self.reading_sign)
         self._held = contact

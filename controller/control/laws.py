@@ -83,7 +83,8 @@ def _wrench(value: np.ndarray) -> np.ndarray:
 
 
 def _floats(values: np.ndarray) -> list[float]:
-    return [float(v) for v in values]
+    """A float64 vector as plain floats (the JSON log's form)."""
+    return np.asarray(values, dtype=np.float64).tolist()
 
 
 class PaperLaw:

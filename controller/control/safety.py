@@ -29,6 +29,7 @@ from enum import Enum
 import numpy as np
 
 from controller.config import ControllerConfig
+from controller.control.frames import vector_norm
 from controller.control.ft_processing import SampleQuality
 
 STEP_SLACK = 1e-9  # relative: a step at the limit, rounded, is not a violation
@@ -143,8 +144,8 @@ class SafetySupervisor:
 
         if inputs.contact_wrench is not None:
             wrench = np.asarray(inputs.contact_wrench, dtype=np.float64)
-            force = float(np.linalg.norm(wrench[:3]))
-            torque = float(np.linalg.norm(wrench[3:]))
+            force = vector_norm(wrench[:3])
+            torque = vector_norm(wrench[3:])
             if not force <= lim.contact_force:  # NaN trips too
                 found.append(
                     Trip(
@@ -238,9 +239,9 @@ class SafetySupervisor:
 
         if inputs.commanded_step is not None:
             steps = np.abs(np.asarray(inputs.commanded_step, dtype=np.float64))
-            limit = lim.joint_step * (1.0 + STEP_SLACK)
-            for j in range(steps.size):
-                if not steps[j] <= limit[j]:
+            limit = (lim.joint_step * (1.0 + STEP_SLACK)).tolist()
+            for j, step in enumerate(steps.tolist()):
+                if not step <= limit[j]:
                     found.append(
                         Trip(
                             TripReason.JOINT_LIMIT,

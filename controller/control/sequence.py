@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from controller.config import DockingConfig
-from controller.control.frames import pose_offset
+from controller.control.frames import pose_offset_position
 from controller.control.laws import DOCKING_AXIS, ControlEvents
 
 
@@ -56,6 +56,7 @@ class State(Enum):
 TIME_EPSILON = 1e-9  # s: cycle × period rounding must not add or drop a cycle
 IMPEDANCE_STATES = frozenset({State.TIGHTEN, State.LATCHED, State.DONE})
 FINAL_STATES = frozenset({State.DONE, State.ABORTED})
+POSE_STATES = frozenset({State.CAPTURE, State.TIGHTEN})  # where `step` reads measured_pose
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,17 @@ class DockingSequence:
     def finished(self) -> bool:
         return self.state in FINAL_STATES
 
+    @property
+    def reads_measured_pose(self) -> bool:
+        """Whether the next `step` reads SequenceInputs.measured_pose (capture, tighten):
+        elsewhere a caller may leave it None instead of computing it."""
+        return self.state in POSE_STATES
+
+    @property
+    def reads_approach_done(self) -> bool:
+        """Whether the next `step` reads SequenceInputs.approach_done (approach only)."""
+        return self.state is State.APPROACH
+
     def _go(self, target: State, cycle: int, t: float, reason: str) -> None:
         transition = Transition(cycle, float(t), self.state, target, reason)
         self.log.append(transition)
@@ -156,7 +168,8 @@ class DockingSequence:
         if inputs.gap is not None and math.isfinite(inputs.gap):
             return d.seat_travel - inputs.gap
         if inputs.measured_pose is not None and self._capture_pose is not None:
-            return float(pose_offset(self._capture_pose, inputs.measured_pose)[DOCKING_AXIS])
+            offset = pose_offset_position(self._capture_pose, inputs.measured_pose)
+            return float(offset[DOCKING_AXIS])
         start = self.tighten_start
         return 0.0 if start is None else max(0.0, d.tighten_speed * (inputs.t - start))
 

@@ -25,7 +25,12 @@ import numpy as np
 from controller.arm_model import JOINT_COUNT, ArmModel
 from controller.config import ControllerConfig
 from controller.control.frames import offset_pose, pose_offset
-from controller.kinematics.ik import SelectionReason, select_branch, solve_ik
+from controller.kinematics.ik import (
+    BranchSelector,
+    SelectionReason,
+    as_kernel_pose,
+    is_kernel_pose,
+)
 
 STEP_SLACK = 1e-12  # relative, so a step computed exactly at the limit passes
 
@@ -73,6 +78,7 @@ class CartesianToJoint:
             step = np.minimum(step, _joint_vector(joint_step, "joint_step"))
         self.max_step = step
         self.singularity_margin = float(singularity_margin)
+        self._selector: BranchSelector | None = None  # built at the first solve
 
     @classmethod
     def from_config(cls, config: ControllerConfig) -> CartesianToJoint:
@@ -84,30 +90,45 @@ class CartesianToJoint:
         )
 
     def solve(self, pose: np.ndarray, q_current: np.ndarray) -> JointCommand:
-        """The set-point for `pose` (4×4, base frame) from the current joints (7,)."""
+        """The set-point for `pose` (4×4, base frame) from the current joints (7,).
+
+        One kernel call solves and selects (`BranchSelector.choose`, the same rules and
+        numbers as `select_branch(solve_ik(…))`); the checks that can fail are made in the
+        same order as they were separately: current joints, pose, arm.
+        """
         q_now = np.asarray(q_current, dtype=np.float64)
-        if q_now.shape != (JOINT_COUNT,) or not np.all(np.isfinite(q_now)):
+        if q_now.shape != (JOINT_COUNT,):
             return JointCommand(None, f"invalid current joints {q_current!r}")
-        solution = solve_ik(self.arm, pose, float(q_now[1]))
-        selection = select_branch(
-            self.arm, solution, q_now, None, singularity_margin=self.singularity_margin
-        )
-        if not selection.ok or selection.q is None:
-            return JointCommand(None, f"IK: {selection.reason.value}", selection=selection.reason)
-        q = np.array(selection.q)
+        selector = self._selector
+        if selector is None or not is_kernel_pose(pose):
+            # The first call (the arm is packed, which may raise) or a pose to convert.
+            if not np.all(np.isfinite(q_now)):
+                return JointCommand(None, f"invalid current joints {q_current!r}")
+            pose = as_kernel_pose(pose)
+            if selector is None:
+                selector = self._selector = BranchSelector(self.arm)
+        seed = q_now
+        if not (seed.flags.c_contiguous and seed.flags.writeable):
+            seed = seed.copy()
+        q = np.empty(JOINT_COUNT)
+        branch, _distance, reason = selector.choose(pose, seed, float(self.singularity_margin), q)
+        if branch < 0:
+            if reason is SelectionReason.INVALID_INPUT and not np.all(np.isfinite(q_now)):
+                return JointCommand(None, f"invalid current joints {q_current!r}")
+            return JointCommand(None, f"IK: {reason.value}", selection=reason)
         step = q - q_now
-        over = np.abs(step) > self.max_step * (1.0 + STEP_SLACK)
-        if np.any(over):
+        limit = self.max_step * (1.0 + STEP_SLACK)
+        if (np.abs(step) > limit).any():
             j = int(np.argmax(np.abs(step) / self.max_step))
             return JointCommand(
                 None,
                 f"step limit: joint {j + 1} would move {step[j]:+.6f} rad "
-                f"(limit {self.max_step[j]:.6f} rad per cycle; branch {selection.index})",
+                f"(limit {self.max_step[j]:.6f} rad per cycle; branch {branch})",
                 step=step,
-                branch=selection.index,
-                selection=selection.reason,
+                branch=branch,
+                selection=reason,
             )
-        return JointCommand(q, "ok", step=step, branch=selection.index, selection=selection.reason)
+        return JointCommand(q, "ok", step=step, branch=branch, selection=reason)
 
 
 class JointApproach:

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any
 # The IK API, re-exported lazily (PEP 562) so that importing the FK alone does not import
 # numba.
 __all__ = [
+    "BranchSelector",
     "IKBatch",
     "IKBranch",
     "IKReason",
@@ -17,6 +18,7 @@ __all__ = [
     "SingularityMeasures",
     "Theta2SearchResult",
     "select_branch",
+    "solve_and_select",
     "solve_ik",
     "solve_ik_arrays",
     "solve_ik_batch",
@@ -25,6 +27,7 @@ __all__ = [
 
 if TYPE_CHECKING:
     from controller.kinematics.ik import (
+        BranchSelector,
         IKBatch,
         IKBranch,
         IKReason,
@@ -35,6 +38,7 @@ if TYPE_CHECKING:
         SingularityMeasures,
         Theta2SearchResult,
         select_branch,
+        solve_and_select,
         solve_ik,
         solve_ik_arrays,
         solve_ik_batch,

@@ -3,9 +3,15 @@
 Everything broadcasts: q of shape (..., 7) gives poses (..., 4, 4). Standard DH per SPEC §2:
 A_i = Rz(θ_i + offset)·Tz(d)·Tx(a)·Rx(α), and T_T0 = T_10·A_1·…·A_7 with T_10 the base
 translation ΔP.
+
+One joint vector (shape (7,)), the controller's per-cycle case, takes a shorter path with
+the same operations on the same numbers (so the same bits): the arm's constant DH entries
+are kept per arm object, and the chain is one 4×4 product after the other.
 """
 
 from __future__ import annotations
+
+import weakref
 
 import numpy as np
 
@@ -53,7 +59,59 @@ def joint_frames(arm: ArmModel, q: np.ndarray) -> np.ndarray:
 
 def forward_kinematics(arm: ArmModel, q: np.ndarray) -> np.ndarray:
     """The tool pose T_T0: (..., 7) → (..., 4, 4)."""
+    q = np.asarray(q, dtype=float)
+    if q.shape == arm.theta_offset.shape:
+        return _tool_pose(arm, q)
     return joint_frames(arm, q)[..., 7, :, :]
+
+
+# Per arm object (the model is immutable): the link transforms with the joint-independent
+# entries filled in (rows 2 and 3), cos α, sin α and T_10.
+_CONSTANTS: dict[int, tuple[weakref.ref[ArmModel], tuple[np.ndarray, ...]]] = {}
+
+
+def _arm_constants(arm: ArmModel) -> tuple[np.ndarray, ...]:
+    key = id(arm)
+    entry = _CONSTANTS.get(key)
+    if entry is not None and entry[0]() is arm:
+        return entry[1]
+    ca, sa = np.cos(arm.alpha), np.sin(arm.alpha)
+    template = np.zeros((len(arm.alpha), 4, 4))
+    template[:, 2, 1] = sa
+    template[:, 2, 2] = ca
+    template[:, 2, 3] = arm.d
+    template[:, 3, 3] = 1.0
+    constants = (template, ca, sa, base_transform(arm))
+    for array in constants:
+        array.setflags(write=False)
+
+    def forget(ref: weakref.ref[ArmModel], key: int = key) -> None:
+        if _CONSTANTS.get(key, (None,))[0] is ref:
+            del _CONSTANTS[key]
+
+    _CONSTANTS[key] = (weakref.ref(arm, forget), constants)
+    return constants
+
+
+def _tool_pose(arm: ArmModel, q: np.ndarray) -> np.ndarray:
+    """`forward_kinematics` of one joint vector (7,): `joint_transforms` and the chain of
+    `joint_frames`, without the batch bookkeeping (ndarray.dot is the same BLAS product as
+    @ on 2-D operands, with less call overhead)."""
+    template, ca, sa, frame = _arm_constants(arm)
+    theta = q + arm.theta_offset
+    ct, st = np.cos(theta), np.sin(theta)
+    links = template.copy()
+    links[:, 0, 0] = ct
+    links[:, 1, 0] = st
+    np.multiply(-st, ca, out=links[:, 0, 1])
+    np.multiply(st, sa, out=links[:, 0, 2])
+    np.multiply(arm.a, ct, out=links[:, 0, 3])
+    np.multiply(ct, ca, out=links[:, 1, 1])
+    np.multiply(-ct, sa, out=links[:, 1, 2])
+    np.multiply(arm.a, st, out=links[:, 1, 3])
+    for link in links:
+        frame = frame.dot(link)
+    return frame
 
 
 def jacobian(arm: ArmModel, q: np.ndarray) -> np.ndarray:

@@ -14,7 +14,10 @@ Selection (`select_branch`). For each valid branch and each joint, take the 2π-
 angle nearest the seed that lies within the joint limits (with ±270° limits two may fit);
 drop branches with a joint that has no equivalent in its limits, or whose per-joint jump
 from the seed exceeds `jump_tolerance`; of the rest take the smallest L∞ distance to the
-seed (ties: the lowest branch number).
+seed (ties: the lowest branch number). These rules exist once, as the numba kernel
+`ik_kernel.choose_branch`: `select_branch` (from an IKSolution), the θ2 search (batched)
+and `BranchSelector` / `solve_and_select` (solve at θ2 = seed[1] and select in one kernel
+call, without an IKSolution: the controller's per-cycle path) all run it.
 
 θ2 search (`solve_with_theta2_search`). 1) θ2 = seed[1], the paper's way. 2) If no branch is
 accepted there, try θ2 = seed[1] ± k·h, k = 1, 2, … up to the span (both directions, inside
@@ -50,7 +53,7 @@ DET_TOL = _kernel.DET_TOL
 SINGULARITY_TOL = _kernel.SINGULARITY_TOL
 
 TWO_PI = 2.0 * math.pi
-LIMIT_SLACK = 1e-10  # rad: an equivalent this far past a limit (rounding of q + 2πk) still fits
+LIMIT_SLACK = _kernel.LIMIT_SLACK  # rad: an equivalent this far past a limit still fits
 
 DEFAULT_THETA2_STEP = math.radians(1.0)
 DEFAULT_THETA2_SPAN = math.radians(90.0)
@@ -245,15 +248,20 @@ def packed_model(arm: ArmModel) -> np.ndarray:
 # --- solving ----------------------------------------------------------------------------
 
 
-def _as_pose(pose: np.ndarray) -> np.ndarray:
-    """A writable C-contiguous float64 (4, 4) array: the one type the kernel is compiled for."""
-    if (
+def is_kernel_pose(pose: object) -> bool:
+    """True when `pose` goes to the kernels as it is (no conversion, no copy)."""
+    return (
         type(pose) is np.ndarray
         and pose.dtype == np.float64
         and pose.shape == (4, 4)
         and pose.flags.c_contiguous
         and pose.flags.writeable
-    ):
+    )
+
+
+def as_kernel_pose(pose: np.ndarray) -> np.ndarray:
+    """A writable C-contiguous float64 (4, 4) array: the one type the kernel is compiled for."""
+    if is_kernel_pose(pose):
         return pose
     array = np.array(pose, dtype=np.float64, order="C")
     if array.shape != (4, 4):
@@ -285,13 +293,13 @@ def solve_ik_arrays(
     model = packed_model(arm)
     if out is None:
         out = _empty_outputs()
-    _kernel.solve_pose(_as_pose(pose), float(theta2), model, *out, _SCRATCH)
+    _kernel.solve_pose(as_kernel_pose(pose), float(theta2), model, *out, _SCRATCH)
     return out
 
 
 def solve_ik(arm: ArmModel, pose: np.ndarray, theta2: float) -> IKSolution:
     """All 8 branches of the locked-θ2 IK for `pose` (4×4, base frame) at `theta2` (rad)."""
-    pose = _as_pose(pose)
+    pose = as_kernel_pose(pose)
     q, valid, residual, measures, reason = solve_ik_arrays(arm, pose, theta2)
     q.setflags(write=False)
     # Python floats in bulk (tolist) rather than one numpy scalar conversion per field.
@@ -364,7 +372,27 @@ def _seed_array(seed: np.ndarray) -> np.ndarray:
     array = np.asarray(seed, dtype=np.float64)
     if array.shape != (JOINT_COUNT,):
         raise ValueError(f"seed: expected shape ({JOINT_COUNT},), got {array.shape}")
-    return array
+    return _kernel_array(array)
+
+
+def _kernel_array(array: np.ndarray) -> np.ndarray:
+    """`array` itself when the kernels are compiled for it (C-contiguous, writable), else a
+    copy: another layout would make numba compile a new specialisation mid-run."""
+    if array.flags.c_contiguous and array.flags.writeable:
+        return array
+    return np.array(array, order="C")
+
+
+def _limits(arm: ArmModel, jump: np.ndarray | None) -> np.ndarray:
+    """The kernel's (3, 7) rows: lower limit, upper limit, jump tolerance (inf: none).
+
+    An infinite tolerance is the same as none: every valid branch maps to finite angles.
+    """
+    limits = np.empty((3, JOINT_COUNT))
+    limits[_kernel.LIMIT_LOWER] = arm.lower_limit
+    limits[_kernel.LIMIT_UPPER] = arm.upper_limit
+    limits[_kernel.LIMIT_JUMP] = math.inf if jump is None else jump
+    return limits
 
 
 def nearest_equivalents(
@@ -374,20 +402,33 @@ def nearest_equivalents(
 
     Returns (mapped q, fits): `fits` (q.shape[:-1]) is False where some joint has no
     equivalent inside its limits. The distance to the seed is convex in k, so clamping the
-    unconstrained nearest k to the feasible range gives the constrained nearest one.
+    unconstrained nearest k to the feasible range gives the constrained nearest one. (The
+    selection kernels' own rule, `ik_kernel.nearest_equivalent`, broadcast over arrays.)
     """
-    with np.errstate(invalid="ignore"):
-        k = np.rint((seed - q) / TWO_PI)
-        k_low = np.ceil((lower - LIMIT_SLACK - q) / TWO_PI)
-        k_high = np.floor((upper + LIMIT_SLACK - q) / TWO_PI)
-        fits = np.all(k_low <= k_high, axis=-1)
-        k = np.minimum(np.maximum(k, k_low), k_high)
-        return q + TWO_PI * k, fits
+    arrays = np.broadcast_arrays(
+        *(np.asarray(a, dtype=np.float64) for a in (q, seed, lower, upper))
+    )
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
+    mapped = np.empty(flat[0].shape)
+    fits = np.empty(flat[0].shape, dtype=np.bool_)
+    with np.errstate(invalid="ignore"):  # NaN or inf angles (pure Python only)
+        _kernel.nearest_equivalents_flat(*flat, mapped, fits)
+    shape = arrays[0].shape
+    return mapped.reshape(shape), np.all(fits.reshape(shape), axis=-1)
 
 
-def _min_measure(measures: np.ndarray) -> np.ndarray:
-    """The smallest singularity measure per branch (NaN-free for valid branches)."""
-    return np.min(np.abs(measures), axis=-1)
+# The kernel's SELECT_* codes as reasons (a non-finite seed is invalid input).
+_SELECTION_REASONS = {
+    _kernel.SELECT_OK: SelectionReason.OK,
+    _kernel.SELECT_OUT_OF_REACH: SelectionReason.NO_SOLUTION_OUT_OF_REACH,
+    _kernel.SELECT_SINGULAR: SelectionReason.LOCKED_JOINT_SINGULAR,
+    _kernel.SELECT_JOINT_LIMITS: SelectionReason.JOINT_LIMITS,
+    _kernel.SELECT_JUMP: SelectionReason.JUMP_TOO_LARGE,
+    _kernel.SELECT_INVALID_INPUT: SelectionReason.INVALID_INPUT,
+    _kernel.SELECT_RESIDUAL: SelectionReason.RESIDUAL_TOO_LARGE,
+    _kernel.SELECT_INVALID_SEED: SelectionReason.INVALID_INPUT,
+}
+_SELECTION_BY_CODE = tuple(_SELECTION_REASONS[code] for code in range(len(_SELECTION_REASONS)))
 
 
 @dataclass(frozen=True)
@@ -408,52 +449,22 @@ def _choose(
     jump: np.ndarray | None,
     margin: float,
 ) -> _Choice:
-    """`select_branch` for M solutions at once.
-
-    q (M, 8, 7), valid and reason (M, 8), measures (M, 8, 4). Each stage keeps the branches
-    that passed the one before; the last stage any branch reached names the failure.
-    """
-    with np.errstate(invalid="ignore"):
-        stage_valid = valid.copy()
-        stage_margin = stage_valid
-        if margin > 0:
-            stage_margin = stage_valid & (_min_measure(measures) >= margin)
-        mapped, fits = nearest_equivalents(q, seed, arm.lower_limit, arm.upper_limit)
-        stage_limits = stage_margin & fits
-        step = np.abs(mapped - seed)
-        stage_jump = stage_limits
-        if jump is not None:
-            stage_jump = stage_limits & np.all(step <= jump, axis=-1)
-        distance = np.where(stage_jump, np.max(step, axis=-1), np.inf)
-    best = np.argmin(distance, axis=-1)
-    rows = np.arange(q.shape[0])
-    best_distance = distance[rows, best]
-    found = np.isfinite(best_distance)
-    # Vectorised "furthest stage reached", then the kernel's codes when nothing was valid.
-    why = SelectionReason
-    stages = (
-        (stage_limits.any(axis=-1), why.JUMP_TOO_LARGE),
-        (stage_margin.any(axis=-1), why.JOINT_LIMITS),
-        (stage_valid.any(axis=-1), why.LOCKED_JOINT_SINGULAR),
-        (np.all(reason == IKReason.INVALID_INPUT, axis=-1), why.INVALID_INPUT),
-        # Another θ2 may help a singular branch: the most actionable reason first.
-        (np.any(reason == IKReason.SINGULAR, axis=-1), why.LOCKED_JOINT_SINGULAR),
-        (np.any(reason == IKReason.RESIDUAL_TOO_LARGE, axis=-1), why.RESIDUAL_TOO_LARGE),
-    )
-    reasons: list[SelectionReason] = []
-    for m in range(q.shape[0]):
-        outcome = SelectionReason.OK if found[m] else SelectionReason.NO_SOLUTION_OUT_OF_REACH
-        if not found[m]:
-            for hit, stage_reason in stages:
-                if hit[m]:
-                    outcome = stage_reason
-                    break
-        reasons.append(outcome)
+    """`select_branch` for M solutions at once: q (M, 8, 7), valid and reason (M, 8),
+    measures (M, 8, 4); the rules are `ik_kernel.choose_branch`'s."""
+    count = q.shape[0]
+    branch = np.empty(count, dtype=np.int64)
+    mapped = np.empty((count, JOINT_COUNT))
+    distance = np.empty(count)
+    outcome = np.empty(count, dtype=np.int64)
+    _kernel.choose_branches(
+        q, valid, measures, reason, seed, _limits(arm, jump), float(margin),
+        branch, mapped, distance, outcome,
+    )  # fmt: skip
     return _Choice(
-        branch=np.where(found, best, -1),
-        q=mapped[rows, best],
-        distance=best_distance,
-        reason=reasons,
+        branch=branch,
+        q=mapped,
+        distance=distance,
+        reason=[_SELECTION_BY_CODE[code] for code in outcome.tolist()],
     )
 
 
@@ -468,6 +479,15 @@ def _selection(choice: _Choice, m: int = 0) -> Selection:
         index=int(choice.branch[m]),
         distance=float(choice.distance[m]),
     )
+
+
+def _chosen(branch: int, distance: float, code: int, mapped: np.ndarray) -> Selection:
+    """A `Selection` from `choose_branch`'s answer; `mapped` becomes its (read-only) q."""
+    if branch < 0:
+        return Selection(q=None, reason=_SELECTION_BY_CODE[code])
+    mapped.setflags(write=False)
+    return Selection(q=mapped, reason=SelectionReason.OK, index=int(branch),
+                     distance=float(distance))  # fmt: skip
 
 
 def select_branch(
@@ -487,17 +507,22 @@ def select_branch(
     jump = _jump_array(jump_tolerance)
     if not np.all(np.isfinite(seed_array)):
         return Selection(q=None, reason=SelectionReason.INVALID_INPUT)
-    q = np.stack([b.q for b in solution.branches])[None]
-    valid = np.array([b.valid for b in solution.branches])[None]
+    branches = solution.branches
+    q = np.stack([b.q for b in branches])
+    valid = np.array([b.valid for b in branches])
     measures = np.array(
         [
             [m.cos_theta2, m.cos_theta6, m.sin_theta4, m.theta1_separation]
-            for m in (b.singularity for b in solution.branches)
+            for m in (b.singularity for b in branches)
         ]
-    )[None]
-    reason = np.array([int(b.reason) for b in solution.branches], dtype=np.int8)[None]
-    choice = _choose(arm, q, valid, measures, reason, seed_array, jump, singularity_margin)
-    return _selection(choice)
+    )
+    reason = np.array([int(b.reason) for b in branches], dtype=np.int8)
+    mapped = np.empty(JOINT_COUNT)
+    answer = _kernel.choose_branch(
+        q, valid, measures, reason, seed_array, _limits(arm, jump), float(singularity_margin),
+        mapped,
+    )  # fmt: skip
+    return _chosen(*answer, mapped)
 
 
 def _select_raw(
@@ -508,8 +533,71 @@ def _select_raw(
     margin: float,
 ) -> Selection:
     q, valid, _residual, measures, reason = raw
-    choice = _choose(arm, q[None], valid[None], measures[None], reason[None], seed, jump, margin)
-    return _selection(choice)
+    mapped = np.empty(JOINT_COUNT)
+    answer = _kernel.choose_branch(
+        q, valid, measures, reason, seed, _limits(arm, jump), float(margin), mapped
+    )
+    return _chosen(*answer, mapped)
+
+
+class BranchSelector:
+    """The locked-θ2 solve and `select_branch` in one kernel call, for one arm and one jump
+    tolerance: the packed model, the limits and the solve's arrays are kept between calls.
+
+    `select(pose, seed)` equals `select_branch(arm, solve_ik(arm, pose, seed[1]), seed,
+    jump_tolerance, singularity_margin=…)`, bit for bit; `choose` is the same without the
+    `Selection` (the controller's per-cycle call). Raises ValueError when the closed form
+    does not apply to the arm, or for a negative jump tolerance.
+    """
+
+    def __init__(self, arm: ArmModel, jump_tolerance: float | np.ndarray | None = None) -> None:
+        self.arm = arm
+        self._model = packed_model(arm)
+        self._limits = _limits(arm, _jump_array(jump_tolerance))
+        self._raw = _empty_outputs()
+
+    def choose(
+        self, pose: np.ndarray, seed: np.ndarray, singularity_margin: float, out: np.ndarray
+    ) -> tuple[int, float, SelectionReason]:
+        """(branch or −1, L∞ distance, reason), the chosen q written into `out` (7,).
+
+        No conversions: pose a writable C-contiguous float64 (4, 4) (`is_kernel_pose` says),
+        seed and out writable C-contiguous float64 (7,); a non-finite seed is invalid input.
+        """
+        branch, distance, code = _kernel.solve_and_choose(
+            pose, self._model, seed, self._limits, singularity_margin, *self._raw, _SCRATCH, out
+        )
+        return branch, distance, _SELECTION_BY_CODE[code]
+
+    def select(self, pose: np.ndarray, seed: np.ndarray, *,
+               singularity_margin: float = 0.0) -> Selection:  # fmt: skip
+        """The chosen branch for `pose` (4×4) with θ2 locked at seed[1] (module docstring)."""
+        pose = as_kernel_pose(pose)
+        seed_array = _seed_array(seed)
+        mapped = np.empty(JOINT_COUNT)
+        branch, distance, code = _kernel.solve_and_choose(
+            pose, self._model, seed_array, self._limits, float(singularity_margin), *self._raw,
+            _SCRATCH, mapped,
+        )  # fmt: skip
+        return _chosen(branch, distance, code, mapped)
+
+
+def solve_and_select(
+    arm: ArmModel,
+    pose: np.ndarray,
+    seed: np.ndarray,
+    jump_tolerance: float | np.ndarray | None = None,
+    *,
+    singularity_margin: float = 0.0,
+) -> Selection:
+    """`select_branch(arm, solve_ik(arm, pose, seed[1]), seed, …)` in one kernel call, without
+    the IKSolution (`BranchSelector` keeps the arrays between calls). Wrong shapes and a bad
+    arm raise ValueError in the same order as there: pose, arm, seed, jump tolerance."""
+    pose = as_kernel_pose(pose)
+    packed_model(arm)
+    _seed_array(seed)
+    selector = BranchSelector(arm, jump_tolerance)
+    return selector.select(pose, seed, singularity_margin=singularity_margin)
 
 
 # --- θ2 search ----------------------------------------------------------------------------
@@ -550,7 +638,7 @@ def solve_with_theta2_search(
         raise ValueError("step and resolution must be > 0, max_span and singularity_margin >= 0")
     seed_array = _seed_array(seed)
     jump = _jump_array(jump_tolerance)
-    pose = _as_pose(pose)
+    pose = as_kernel_pose(pose)
     if not np.all(np.isfinite(seed_array)):
         invalid = Selection(q=None, reason=SelectionReason.INVALID_INPUT)
         return Theta2SearchResult(invalid, float(seed_array[1]), invalid.reason, False, 0)

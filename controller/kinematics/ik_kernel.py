@@ -617,3 +617,160 @@ def solve_poses_serial(poses, theta2, model, q, valid, residual, measures, reaso
             poses[i], theta2[i], model, q[i], valid[i], residual[i], measures[i], reason[i],
             scratch,
         )  # fmt: skip
+
+
+# --- branch selection -------------------------------------------------------------------
+#
+# The rules of `controller.kinematics.ik.select_branch` (module docstring there), once, for
+# one solution (`choose_branch`), for M solutions (`choose_branches`, the θ2 search) and
+# fused with the solve (`solve_and_choose`, the controller's per-cycle call). Compiled
+# without fastmath: every operation rounds as numpy's elementwise ufuncs do, so the mapped
+# angles are the ones a numpy formulation of the same rules gives, bit for bit.
+
+LIMIT_SLACK = 1e-10  # rad: an equivalent this far past a limit (rounding of q + 2πk) still fits
+
+# Selection outcome codes (mirrored by controller.kinematics.ik.SelectionReason).
+SELECT_OK = 0
+SELECT_OUT_OF_REACH = 1
+SELECT_SINGULAR = 2  # every valid branch inside the margin, or none valid and one singular
+SELECT_JOINT_LIMITS = 3
+SELECT_JUMP = 4
+SELECT_INVALID_INPUT = 5  # every branch reports invalid input
+SELECT_RESIDUAL = 6
+SELECT_INVALID_SEED = 7  # a non-finite seed (the solve is skipped)
+
+# Rows of the (3, 7) limits array: lower, upper, jump tolerance (inf: no tolerance).
+LIMIT_LOWER = 0
+LIMIT_UPPER = 1
+LIMIT_JUMP = 2
+
+
+@njit(cache=True, inline="always")
+def nearest_equivalent(angle: float, seed: float, lower: float, upper: float):
+    """(angle + 2πk nearest `seed` within [lower, upper] ± LIMIT_SLACK, whether one exists).
+
+    k is the unconstrained nearest integer (ties to even) clamped to the feasible range as
+    np.minimum(np.maximum(k, k_low), k_high) does: NaN propagates, and of two equal values
+    the second is kept (which decides the sign of a zero k, and so of a −0.0 angle).
+    """
+    k = np.rint((seed - angle) / _TWO_PI)
+    k_low = np.ceil((lower - LIMIT_SLACK - angle) / _TWO_PI)
+    k_high = np.floor((upper + LIMIT_SLACK - angle) / _TWO_PI)
+    fits = k_low <= k_high
+    if not (k != k or k > k_low):
+        k = k_low
+    if not (k != k or k < k_high):
+        k = k_high
+    return angle + _TWO_PI * k, fits
+
+
+@njit(cache=True)
+def nearest_equivalents_flat(angle, seed, lower, upper, mapped, fits) -> None:
+    """`nearest_equivalent` elementwise over equal-length 1-D arrays."""
+    for i in range(angle.shape[0]):
+        mapped[i], fits[i] = nearest_equivalent(angle[i], seed[i], lower[i], upper[i])
+
+
+@njit(cache=True)
+def choose_branch(q, valid, measures, reason, seed, limits, margin, mapped):
+    """The branch of one solution that `select_branch` takes: (branch, distance, SELECT_*).
+
+    q (8, 7), valid and reason (8,), measures (8, 4): a solution as `solve_pose` writes it;
+    seed (7,) finite; limits (3, 7) as LIMIT_*; margin: a branch needs every |measure| ≥ it
+    (no test unless margin > 0). mapped (7,) receives the chosen branch mapped into the
+    limits (NaN when none is chosen); branch is −1 and distance inf when none is.
+    Stages, each keeping what passed the one before: valid, margin, limits, jump; the
+    smallest L∞ distance wins (ties: the lowest branch); otherwise the furthest stage any
+    branch reached names the failure.
+    """
+    best = -1
+    best_distance = math.inf
+    any_valid = False
+    any_margin = False
+    any_limits = False
+    all_invalid = True
+    any_singular = False
+    any_residual = False
+    for b in range(BRANCH_COUNT):
+        code = reason[b]
+        all_invalid = all_invalid and code == REASON_INVALID_INPUT
+        any_singular = any_singular or code == REASON_SINGULAR
+        any_residual = any_residual or code == REASON_RESIDUAL
+        if not valid[b]:
+            continue
+        any_valid = True
+        if margin > 0.0:
+            clear = True
+            for k in range(MEASURE_COUNT):
+                if not abs(measures[b, k]) >= margin:  # NaN fails, as np.min does
+                    clear = False
+            if not clear:
+                continue
+        any_margin = True
+        fits = True
+        within = True
+        distance = 0.0
+        for j in range(JOINT_COUNT):
+            angle, fit = nearest_equivalent(
+                q[b, j], seed[j], limits[LIMIT_LOWER, j], limits[LIMIT_UPPER, j]
+            )
+            fits = fits and fit
+            step = abs(angle - seed[j])
+            within = within and step <= limits[LIMIT_JUMP, j]
+            if step > distance:
+                distance = step
+        if not fits:
+            continue
+        any_limits = True
+        if within and distance < best_distance:
+            best = b
+            best_distance = distance
+    if best >= 0:
+        for j in range(JOINT_COUNT):
+            mapped[j] = nearest_equivalent(
+                q[best, j], seed[j], limits[LIMIT_LOWER, j], limits[LIMIT_UPPER, j]
+            )[0]
+        return best, best_distance, SELECT_OK
+    for j in range(JOINT_COUNT):
+        mapped[j] = math.nan
+    if any_limits:
+        outcome = SELECT_JUMP
+    elif any_margin:
+        outcome = SELECT_JOINT_LIMITS
+    elif any_valid:
+        outcome = SELECT_SINGULAR
+    elif all_invalid:
+        outcome = SELECT_INVALID_INPUT
+    elif any_singular:
+        # Another θ2 may help a singular branch: the most actionable reason first.
+        outcome = SELECT_SINGULAR
+    elif any_residual:
+        outcome = SELECT_RESIDUAL
+    else:
+        outcome = SELECT_OUT_OF_REACH
+    return -1, math.inf, outcome
+
+
+@njit(cache=True)
+def choose_branches(q, valid, measures, reason, seed, limits, margin, branch, mapped, distance,
+                    outcome) -> None:  # fmt: skip
+    """`choose_branch` for M solutions: q (M, 8, 7) … into branch, distance, outcome (M,)
+    and mapped (M, 7)."""
+    for m in range(q.shape[0]):
+        branch[m], distance[m], outcome[m] = choose_branch(
+            q[m], valid[m], measures[m], reason[m], seed, limits, margin, mapped[m]
+        )
+
+
+@njit(cache=True)
+def solve_and_choose(pose, model, seed, limits, margin, q, valid, residual, measures, reason,
+                     scratch, mapped):  # fmt: skip
+    """`solve_pose` at θ2 = seed[1], then `choose_branch`, in one call: (branch, distance,
+    SELECT_*). A non-finite seed gives SELECT_INVALID_SEED without solving."""
+    for j in range(JOINT_COUNT):
+        if not math.isfinite(seed[j]):
+            for i in range(JOINT_COUNT):
+                mapped[i] = math.nan
+            return -1, math.inf, SELECT_INVALID_SEED
+    solve_pose(pose, seed[1], model, q, valid, residual, measures, reason, scratch)
+    return choose_branch(q, valid, measures, reason, seed, limits, margin, mapped)

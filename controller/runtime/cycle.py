@@ -45,6 +45,7 @@ CW_ENABLE_IP = 0x001F
 CW_QUICK_STOP = 0x0002
 FOLLOWING_ERROR_EMCY = 0x8611
 HOLD = "hold"  # the state name of the compliant hold (no docking sequence)
+NO_EVENTS = ControlEvents()  # what the compliant hold gives its law (frozen, so shared)
 # Statusword states that mean an axis has stopped after a quick stop (SPEC §5 table).
 STOPPED_STATES = ((0x6F, 0x07), (0x4F, 0x40), (0x4F, 0x00), (0x4F, 0x08), (0x4F, 0x0F))
 
@@ -93,7 +94,8 @@ class CycleOutput:
 
 
 def _floats(values: Any) -> list[float]:
-    return [float(v) for v in np.asarray(values, dtype=np.float64).ravel()]
+    """Any float array as a flat list of plain floats (the JSON log's form)."""
+    return np.asarray(values, dtype=np.float64).ravel().tolist()
 
 
 class ControlCycle:
@@ -141,15 +143,15 @@ class ControlCycle:
 
     def _measured_joints(self, axes: Sequence[AxisFeedback | None]) -> np.ndarray | None:
         previous = self.measured
-        q = np.empty(len(self.config.axes))
+        q: list[float] = []
         for i, (axis, feedback) in enumerate(zip(self.config.axes, axes, strict=True)):
             if feedback is not None:
-                q[i] = axis.to_angle(feedback.position)
+                q.append(axis.to_angle(feedback.position))
             elif previous is not None:
-                q[i] = previous[i]
+                q.append(previous[i])
             else:
                 return None
-        return q
+        return np.array(q, dtype=np.float64)
 
     def _split_emcy(self, records: Sequence[EmcyRecord]) -> tuple[list[EmcyRecord], list[bool]]:
         """A Maestro's forwarded 0x8611 (data[0] = axis) is that joint's following error."""
@@ -193,7 +195,7 @@ class ControlCycle:
 
         # 2. what moves
         previous = self.setpoint
-        events = ControlEvents()
+        events = NO_EVENTS
         impedance = False
         approach_step = False
         transitions: tuple[dict[str, Any], ...] = ()
@@ -209,13 +211,21 @@ class ControlCycle:
                                 "reason": "impedance active at the current pose"},)
             impedance = self.hold_state == HOLD and self.stopped_at is None
         elif self.stopped_at is None:
-            measured_pose = None if q_meas is None else forward_kinematics(config.arm, q_meas)
-            out = self.sequence.step(
+            # Only what the sequence reads in its state is computed (the FK and the arrival
+            # test cost as much as the rest of the cycle); the rest it would ignore.
+            sequence = self.sequence
+            measured_pose = (
+                forward_kinematics(config.arm, q_meas)
+                if q_meas is not None and sequence.reads_measured_pose
+                else None
+            )
+            out = sequence.step(
                 SequenceInputs(
                     cycle=cycle,
                     t=t,
                     boot_complete=q_meas is not None,
-                    approach_done=(self.approach is not None and q_meas is not None
+                    approach_done=(sequence.reads_approach_done and self.approach is not None
+                                   and q_meas is not None
                                    and self.approach.arrived(q_meas, docking.approach_tolerance)),
                     bias_ready=reading.bias_ready,
                     contact_force_z=float(reading.wrench[2]),
@@ -293,12 +303,13 @@ class ControlCycle:
         n = len(config.axes)
         cw = CW_QUICK_STOP if quick_stop else CW_ENABLE_IP
         q_out = setpoint if setpoint is not None else np.zeros(n)
-        positions = tuple(axis.to_counts(float(a)) for axis, a in zip(config.axes, q_out,
-                                                                      strict=True))
+        q_list = _floats(q_out)
+        positions = tuple([axis.to_counts(a) for axis, a in zip(config.axes, q_list, strict=True)])
+        state = self.state
         log = {
             "cycle": cycle,
             "t": t,
-            "state": self.state,
+            "state": state,
             "ft": {
                 "quality": reading.quality.value,
                 "counter": counter,
@@ -308,7 +319,7 @@ class ControlCycle:
                 "bias_ready": reading.bias_ready,
             },
             "q_measured": None if q_meas is None else _floats(q_meas),
-            "q_setpoint": _floats(q_out),
+            "q_setpoint": q_list,
             "controlword": cw,
             "statuswords": [None if a is None else a.statusword for a in inputs.axes],
             "law": law_log,
@@ -319,7 +330,7 @@ class ControlCycle:
             controlwords=(cw,) * n,
             positions=positions,
             setpoint=q_out,
-            state=self.state,
+            state=state,
             trips=tuple(trips),
             quick_stop=quick_stop,
             transitions=transitions,

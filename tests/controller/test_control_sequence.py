@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from controller.config import load_config
 from controller.control.frames import offset_pose
@@ -181,3 +183,24 @@ def test_start_twice_is_a_programming_error() -> None:
     d.seq.start(0, 0.0)
     with pytest.raises(RuntimeError):
         d.seq.start(1, T)
+
+
+@settings()
+@given(st.lists(st.tuples(st.booleans(), st.floats(-0.1, 0.3)), min_size=60, max_size=60))
+def test_step_ignores_the_inputs_it_does_not_read_in_its_state(noise) -> None:
+    """reads_measured_pose and reads_approach_done are exact: leaving those inputs out
+    where they are False (as ControlCycle does, to skip an FK) changes nothing."""
+    full, lean = Driver(), Driver()
+    full.seq.start(0, 0.0)
+    lean.seq.start(0, 0.0)
+    for k, (done, travel) in enumerate(noise):
+        facts = {"boot_complete": k >= 2, "approach_done": done, "bias_ready": k >= 6,
+                 "contact_force_z": 40.0 if 8 <= k < 14 else 20.0,
+                 "measured_pose": _pose(travel)}  # fmt: skip
+        fewer = dict(facts)
+        if not lean.seq.reads_measured_pose:
+            fewer["measured_pose"] = None
+        if not lean.seq.reads_approach_done:
+            fewer["approach_done"] = False
+        assert full.step(**facts) == lean.step(**fewer)
+    assert full.seq.log == lean.seq.log

@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from controller.config import load_config
 from controller.control.frames import offset_pose, pose_offset
-from controller.control.trajectory import CartesianApproach, CartesianToJoint, JointApproach
+from controller.control.trajectory import (
+    STEP_SLACK,
+    CartesianApproach,
+    CartesianToJoint,
+    JointApproach,
+    JointCommand,
+)
 from controller.kinematics.fk import forward_kinematics
+from controller.kinematics.ik import select_branch, solve_ik
 
 CONFIG = load_config()
 ARM = CONFIG.arm
@@ -107,6 +117,97 @@ def test_out_of_reach_and_bad_input_are_safe_stops(converter: CartesianToJoint) 
     command = converter.solve(pose, Q0)
     assert command.safe_stop and command.reason.startswith("IK:")
     assert converter.solve(forward_kinematics(ARM, Q0), np.full(7, np.nan)).safe_stop
+
+
+def _composed(converter: CartesianToJoint, pose: np.ndarray, q_now: np.ndarray) -> JointCommand:
+    """What `solve` does, spelled out with the public IK functions (select_branch of
+    solve_ik at θ2 = q[1], then the step limit): the reference for its one-call path."""
+    selection = select_branch(ARM, solve_ik(ARM, pose, q_now[1]), q_now,
+                              singularity_margin=converter.singularity_margin)  # fmt: skip
+    if not selection.ok or selection.q is None:
+        return JointCommand(None, f"IK: {selection.reason.value}", selection=selection.reason)
+    q = np.array(selection.q)
+    step = q - q_now
+    limit = converter.max_step
+    if np.any(np.abs(step) > limit * (1.0 + STEP_SLACK)):
+        j = int(np.argmax(np.abs(step) / limit))
+        return JointCommand(
+            None,
+            f"step limit: joint {j + 1} would move {step[j]:+.6f} rad "
+            f"(limit {limit[j]:.6f} rad per cycle; branch {selection.index})",
+            step=step, branch=selection.index, selection=selection.reason,
+        )  # fmt: skip
+    return JointCommand(q, "ok", step=step, branch=selection.index, selection=selection.reason)
+
+
+def _assert_same_command(got: JointCommand, expected: JointCommand) -> None:
+    assert (got.reason, got.branch, got.selection) == (
+        expected.reason, expected.branch, expected.selection)  # fmt: skip
+    for mine, theirs in ((got.q, expected.q), (got.step, expected.step)):
+        assert (mine is None) == (theirs is None)
+        if theirs is not None:  # bit for bit
+            assert mine is not None and mine.tobytes() == theirs.tobytes()
+    if got.q is not None:
+        assert got.q.flags.writeable and got.q.flags.owndata  # the caller's to keep
+
+
+motions = st.tuples(*[st.floats(-0.02, 0.02)] * 3, *[st.floats(-0.05, 0.05)] * 3).map(np.array)
+joint_offsets = st.tuples(*[st.floats(-0.3, 0.3)] * 7).map(np.array)
+
+
+@settings()
+@given(joint_offsets, motions, st.sampled_from([1.0, 1e-3, 30.0]), st.sampled_from([0.0, 0.3]))
+def test_solve_equals_select_branch_of_solve_ik_and_the_step_limit(
+    offset: np.ndarray, motion: np.ndarray, scale: float, margin: float
+) -> None:
+    """Small, large and far commands from joints around the pre-dock pose: the same
+    set-point, step, branch and reason (refusals included) as the composed public path."""
+    converter = CartesianToJoint(ARM, T, singularity_margin=margin)
+    q_now = Q0 + offset
+    pose = offset_pose(forward_kinematics(ARM, q_now), motion * scale)
+    for _ in range(2):  # the first call builds the kernel's arrays, the second reuses them
+        _assert_same_command(converter.solve(pose, q_now), _composed(converter, pose, q_now))
+
+
+def test_invalid_current_joints_are_refused_before_the_pose_is_looked_at() -> None:
+    converter = CartesianToJoint.from_config(CONFIG)
+    pose = forward_kinematics(ARM, Q0)
+    bad = Q0.copy()
+    bad[3] = math.inf
+    for _ in range(2):  # before and after the first successful solve
+        for current in (bad, np.full(7, np.nan), Q0[:6], [0.0] * 8):
+            command = converter.solve(np.eye(3), current)  # a bad pose too: never reached
+            assert command.safe_stop and command.reason == f"invalid current joints {current!r}"
+            assert converter.solve(pose, current).reason == command.reason
+        assert converter.solve(pose, Q0).reason == "ok"
+    with pytest.raises(ValueError, match="pose: expected shape"):
+        converter.solve(np.eye(3), Q0)
+
+
+def test_an_arm_outside_the_closed_form_raises_at_solve_not_at_construction() -> None:
+    alpha = ARM.alpha.copy()
+    alpha[2] = math.radians(30.0)
+    converter = CartesianToJoint(dataclasses.replace(ARM, alpha=alpha), T)
+    assert converter.solve(np.eye(4), np.full(7, np.nan)).safe_stop  # joints checked first
+    for _ in range(2):
+        with pytest.raises(ValueError, match="locked-θ2 IK"):
+            converter.solve(np.eye(4), Q0)
+
+
+def test_any_layout_of_pose_and_joints_gives_the_same_command(converter) -> None:
+    pose = offset_pose(forward_kinematics(ARM, Q0), np.array([1e-3, 0, 2e-3, 0, 1e-3, 0]))
+    expected = converter.solve(pose, Q0)
+    assert expected.reason == "ok"
+    frozen = Q0.copy()
+    frozen.setflags(write=False)
+    frozen_pose = pose.copy()
+    frozen_pose.setflags(write=False)
+    for pose_in, q_in in (
+        (pose.tolist(), list(Q0)),
+        (np.asfortranarray(pose), frozen),
+        (frozen_pose, np.repeat(Q0, 2)[::2]),
+    ):
+        _assert_same_command(converter.solve(pose_in, q_in), expected)
 
 
 def test_joint_approach_is_rate_limited_and_arrives() -> None:
