@@ -21,6 +21,7 @@ from hil.bench.buslog import FLUSH_PERIOD_S, BusLog, BusLogError
 from hil.bench.buslog_writer import ERROR_FRAME_BITS
 from hil.canopen.busload import frame_bits
 from hil.canopen.hub import Direction, Tap
+from tests.processes import live_children
 
 
 class FakeHub:
@@ -54,20 +55,6 @@ def known_frames(n: int = 300) -> list[can.Message]:
             dlc=size, data=b"" if remote else bytes((i * 7 + k) & 0xFF for k in range(size)),
             is_rx=i % 3 == 0, channel=("vcan0" if i % 2 else 1)))
     return out
-
-
-def _children() -> set[int]:
-    """Live (not zombie) child processes of this process."""
-    me, found = os.getpid(), set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == me and fields[0] != "Z":
-                found.add(int(entry.name))
-    return found
 
 
 def _alive(pid: int) -> bool:
@@ -137,11 +124,11 @@ def test_logs_share_one_writer_and_leave_no_thread_or_process(tmp_path: Path) ->
     threads_before = set(threading.enumerate())
     logs = [BusLog(tmp_path / f"bus_{i}.blf") for i in range(3)]
     assert len({log._writer.pid for log in logs}) == 1
-    assert len(_children()) == 1
+    assert len(live_children()) == 1
     for log in logs:
         log.close()
     assert set(threading.enumerate()) - threads_before == set()
-    assert _children() == set()
+    assert live_children() == set()
 
 
 def test_several_threads_log_at_once(tmp_path: Path) -> None:
@@ -209,7 +196,7 @@ def test_an_unwritable_path_is_an_error_naming_the_file(tmp_path: Path, name: st
     with pytest.raises(BusLogError, match=str(path).replace(".", r"\.")):
         BusLog(path)
     assert set(threading.enumerate()) - threads_before == set()
-    assert _children() == set()
+    assert live_children() == set()
 
 
 def test_a_file_the_writer_cannot_open_is_an_error_naming_it_at_close(tmp_path: Path) -> None:
@@ -244,7 +231,7 @@ def test_a_dead_writer_is_an_error_naming_the_file_and_close_returns(tmp_path: P
         assert isinstance(broken.error, BusLogError)
         assert str(broken.path) in str(broken.error)
         assert "died" in str(broken.error)
-    assert _children() == set()
+    assert live_children() == set()
     fresh = _via_buslog(tmp_path / "fresh.blf", msgs)  # the next log gets a new writer
     assert (fresh.error, fresh.frames) == (None, len(msgs))
 

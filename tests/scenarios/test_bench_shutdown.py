@@ -18,23 +18,9 @@ import pytest
 
 from hil.bench.session import run_scenario
 from hil.scenario import Scenario, load_record, load_scenario
+from tests.processes import live_children
 
 pytestmark = pytest.mark.xdist_group("bench")
-
-
-def _children() -> set[int]:
-    """Live (not zombie) child processes of this process, from /proc."""
-    me, found = os.getpid(), set()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == me and fields[0] != "Z":
-            found.add(int(entry.name))
-    return found
 
 
 def _short(**bench: object) -> Scenario:
@@ -47,11 +33,11 @@ def _assert_nothing_left(threads_before: set[threading.Thread], run_dir: Path,
                          frames: bool = True) -> None:
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline and (
-        set(threading.enumerate()) - threads_before or _children()
+        set(threading.enumerate()) - threads_before or live_children()
     ):
         time.sleep(0.05)
     assert set(threading.enumerate()) - threads_before == set()
-    assert _children() == set()
+    assert live_children() == set()
     record = load_record(run_dir)
     url = next((arg for arg in record.controller.argv if arg.startswith("ws://")), None)
     if url is not None:  # nobody listens on the bridge's port any more: it can be bound
