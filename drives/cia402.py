@@ -304,16 +304,18 @@ class PowerStateMachine:
     def statusword(self) -> int:
         """0x6041 from the state (bits 0-6, 9) and the flags set by the drive and mode."""
         word = STATE_STATUS[self._state] | _SW_REMOTE
-        for flag, bit in (
-            (self.voltage_present, _SW_VOLTAGE_ENABLED),
-            (self.warning, _SW_WARNING),
-            (self.target_reached, _SW_TARGET_REACHED),
-            (self.internal_limit, _SW_INTERNAL_LIMIT),
-            (self.mode_bit_12, _SW_MODE_12),
-            (self.mode_bit_13, _SW_MODE_13),
-        ):
-            if flag:
-                word |= bit
+        if self.voltage_present:
+            word |= _SW_VOLTAGE_ENABLED
+        if self.warning:
+            word |= _SW_WARNING
+        if self.target_reached:
+            word |= _SW_TARGET_REACHED
+        if self.internal_limit:
+            word |= _SW_INTERNAL_LIMIT
+        if self.mode_bit_12:
+            word |= _SW_MODE_12
+        if self.mode_bit_13:
+            word |= _SW_MODE_13
         return word
 
     # ------------------------------------------------------------------ events

@@ -409,8 +409,9 @@ class ElmoDrive(EmulatedNode):
         Does nothing while the node is powered off (the brake holds the joint).
         """
         motion = self.motion
-        if self.powered and self.clock.now_us - motion.t_us >= motion.dt_us:
-            motion.step(self.clock.now_us)
+        now = self.clock.now_us
+        if now - motion.t_us >= motion.dt_us and self.powered:
+            motion.step(now)
             if motion.events:
                 self._handle_events()
 

@@ -88,6 +88,9 @@ SUPPORTED_MODES = (0, 1, 3, 4, 6, 7, 8, 9, 10)
 """0x6060 values accepted: 0 = no mode (hold), and 0x6502 = 0x3ED's PP PV PT HM IP CSP CSV CST."""
 
 _NONE, _HALT, _STOP, _MODE, _HOLD = range(5)  # why the override generator runs
+#: `MotionController._step_constants`: lim_on, lo, hi, lo_m, hi_m, fe_margin, fe_window,
+#: stuck_us, stuck_i, stuck_v.
+_StepConstants = tuple[bool, float, float, float, float, float, float, int, float, float]
 _CW_HALT = 1 << 8
 
 
@@ -109,6 +112,7 @@ class MotionController:
         self.cfg = config or MotionConfig()
         self.dt_us = self.servo.params.dt_us
         self.dt_s = self.dt_us * 1e-6
+        self._inv_dt = 1.0 / self.dt_s
         self.t_us = self.servo.t_us
         """Grid time the state belongs to, µs."""
         self.events: list[MotionEvent] = []
@@ -153,6 +157,8 @@ class MotionController:
         self._sync_period = 0
         self._stuck_since: int | None = None
         self._stuck = False
+        self._step_key: tuple[int, ...] | None = None
+        self._step_consts: _StepConstants
         self._sync_params()
 
     # ---- inputs ----------------------------------------------------------------------------
@@ -297,6 +303,32 @@ class MotionController:
         fe, lim = self.fe, self.limits
         fe.window, fe.timeout_ms = cfg.following_error_window, cfg.following_error_timeout
         lim.minimum, lim.maximum = cfg.min_position_limit, cfg.max_position_limit
+        self._step_key = None  # the supervision changed: `_step_constants` works them out
+
+    def _step_constants(self) -> _StepConstants:
+        """What `step` takes from the configuration: the supervision synced from it, the
+        limits and windows as floats, the motor-stuck thresholds. Worked out again only
+        when one of those objects changed (a step runs at every servo tick)."""
+        cfg = self.cfg
+        key = (cfg.following_error_window, cfg.following_error_timeout,
+               cfg.min_position_limit, cfg.max_position_limit, cfg.motor_stuck_time,
+               cfg.motor_stuck_current, cfg.motor_stuck_velocity)
+        if key == self._step_key:
+            return self._step_consts
+        self._sync_params()
+        fe = self.fe
+        limits = self.limits
+        lim_on = limits.minimum < limits.maximum
+        lo, hi = float(limits.minimum), float(limits.maximum)
+        fe_margin = float(fe.window) if fe.window < 0xFFFFFFFF else 0.0
+        fe_window = fe_margin if fe.window < 0xFFFFFFFF else math.inf
+        stuck_us = cfg.motor_stuck_time * 1000
+        stuck_i = (cfg.motor_stuck_current * 1e-3 * self.servo.params.rated_current
+                   if stuck_us else 0.0)
+        self._step_consts = (lim_on, lo, hi, lo - fe_margin, hi + fe_margin, fe_margin,
+                             fe_window, stuck_us, stuck_i, float(cfg.motor_stuck_velocity))
+        self._step_key = key
+        return self._step_consts
 
     def step(self, until_us: int) -> None:
         """Advance the axis over every whole sub-step up to ``until_us``."""
@@ -304,22 +336,14 @@ class MotionController:
         t = self.t_us
         if until_us - t < dt:
             return
-        self._sync_params()
+        (lim_on, lo, hi, lo_m, hi_m, fe_margin, fe_window, stuck_us, stuck_i,
+         stuck_v) = self._step_constants()
         servo = self.servo
         fe = self.fe
         limits = self.limits
-        lim_on = limits.minimum < limits.maximum
-        lo, hi = float(limits.minimum), float(limits.maximum)
-        fe_margin = float(fe.window) if fe.window < 0xFFFFFFFF else 0.0
-        lo_m, hi_m = lo - fe_margin, hi + fe_margin
-        fe_window = fe_margin if fe.window < 0xFFFFFFFF else math.inf
-        inv_dt = 1.0 / self.dt_s
+        inv_dt = self._inv_dt
         homing = self._modes[6]
         substep = servo.substep
-        cfg = self.cfg
-        stuck_us = cfg.motor_stuck_time * 1000
-        stuck_i = cfg.motor_stuck_current * 1e-3 * servo.params.rated_current if stuck_us else 0.0
-        stuck_v = float(cfg.motor_stuck_velocity)
         while until_us - t >= dt:
             t += dt
             self.t_us = t
@@ -347,15 +371,17 @@ class MotionController:
                 self.v_demand = (d - self.p_demand) * inv_dt if self._kind_prev == POSITION else 0.0
                 self.p_demand = d
                 substep(d, POSITION)
-                err = d - servo.position
+                pos = servo.position
+                err = d - pos
                 if fe.since is None and -fe_window <= err <= fe_window:
                     fe.error = err  # the common case, without the call
-                elif fe.update(t, d, servo.position):
+                elif fe.update(t, d, pos):
                     self.emit(FOLLOWING_ERROR, t, round(fe.error))
             else:
                 self._clamped = False
                 substep(d, kind)
-                self.p_demand = servo.position
+                pos = servo.position
+                self.p_demand = pos
                 self.v_demand = d if kind == VELOCITY else servo.velocity
                 fe.error = 0.0
                 fe.since = None
@@ -363,12 +389,9 @@ class MotionController:
             self.demand = d
             self.demand_kind = kind
             self._kind_prev = kind
-            if supervise:
-                pos = servo.position
-                if (pos > hi_m or pos < lo_m) != limits.outside and limits.check_actual(
-                    pos, fe_margin
-                ):
-                    self.emit(POSITION_LIMIT, t, servo.position_actual)
+            if supervise and (pos > hi_m or pos < lo_m) != limits.outside and (
+                    limits.check_actual(pos, fe_margin)):
+                self.emit(POSITION_LIMIT, t, servo.position_actual)
             if override is None:
                 if gen.has_after and self._enabled:
                     gen.after(t)
@@ -376,7 +399,8 @@ class MotionController:
                 self._after_override(t, override)
             if servo.over_temperature != self._over_temp:
                 self._check_temperature(t)
-            if stuck_i and (servo.current >= stuck_i or servo.current <= -stuck_i) and (
+            current = servo.current if stuck_i else 0.0
+            if stuck_i and (current >= stuck_i or current <= -stuck_i) and (
                 -stuck_v < servo.velocity < stuck_v
             ):
                 if self._stuck_since is None:

@@ -74,6 +74,10 @@ TORQUE_UNIT_NEWTON_METRE = 3
 FILTER_CUTOFFS_HZ: tuple[float, ...] = tuple(40.0 / 2**k for k in range(8))
 #: Standard normals drawn per sample: 6 noise, 6 random-walk increments.
 DRAWS_PER_SAMPLE = 12
+#: Samples whose draws are taken from the generator at once. The sequence of normals is the
+#: same as one call per sample (each value comes from the bit stream alone), but a call
+#: costs a lock and a release of the GIL (another thread may take it): one per 64 samples.
+DRAW_BATCH = 64
 _MAX_FILTER_SELECTIONS = 15  # 4 bits of 0x7010:1
 
 
@@ -89,6 +93,12 @@ class Status:
     ANY_ERROR = 1 << 31
     #: Conditions that set ANY_ERROR.
     ERRORS = RANGE_EXCEEDED | DEVICE_FAULT | ACQUISITION_STALLED
+
+
+def _quantise(values: Iterable[float], counts_per_unit: Iterable[int]) -> tuple[int, ...]:
+    """``rint(value × counts_per_unit)`` per axis, half to even: Python's ``round`` of a float
+    is that exactly (what ``int(np.rint(·))`` gives, at a fraction of its cost per sample)."""
+    return tuple(round(v * c) for v, c in zip(values, counts_per_unit, strict=True))
 
 
 def _six(values: Iterable[float], name: str) -> Wrench:
@@ -172,10 +182,7 @@ class FtSensorParameters:
 
     def to_counts(self, wrench: Sequence[float]) -> tuple[int, ...]:
         """Quantise a wrench (N, N·m) to counts: ``rint(value × counts_per_unit)``."""
-        return tuple(
-            int(np.rint(v * c)) for v, c in zip(_six(wrench, "wrench"), self.counts_per_unit,
-                                                strict=True)
-        )
+        return _quantise(_six(wrench, "wrench"), self.counts_per_unit)
 
     def to_wrench(self, counts: Sequence[int]) -> Wrench:
         """Counts back to N and N·m (what the controller computes: counts / cpf or cpt)."""
@@ -212,6 +219,8 @@ class FtSensorModel:
     def __init__(self, params: FtSensorParameters | None = None) -> None:
         self.params = params if params is not None else FtSensorParameters()
         self._rng = np.random.Generator(np.random.PCG64(self.params.seed))
+        self._drawn: list[float] = []  # normals taken from the generator, not used yet
+        self._next_draw = 0
         self._true: Wrench = (0.0,) * 6  # type: ignore[assignment]
         self._walk = [0.0] * 6
         self._last_t_us: int | None = None
@@ -279,6 +288,8 @@ class FtSensorModel:
         over at bench time ``t_us``: a bench that lets a controller boot for however long it
         takes makes every run identical from its control start on."""
         self._rng = np.random.Generator(np.random.PCG64(self.params.seed))
+        self._drawn = []
+        self._next_draw = 0
         self._walk = [0.0] * 6
         self._t0_us = int(t_us)
         self._last_t_us = None
@@ -303,22 +314,23 @@ class FtSensorModel:
         dt_s = 0.0 if last is None else (t_us - last) * 1e-6
         self._last_t_us = t_us
         p = self.params
-        draws = self._rng.standard_normal(DRAWS_PER_SAMPLE).tolist()  # always 12
+        draws = self._draws()
 
         root_dt = math.sqrt(dt_s)
-        for k in range(6):
-            self._walk[k] += p.drift_walk[k] * root_dt * draws[6 + k]
+        walk = self._walk
+        for k, (rate, draw) in enumerate(zip(p.drift_walk, draws[6:], strict=True)):
+            walk[k] += rate * root_dt * draw
         bias = self.bias(t_us)
 
         status = 0
-        gauge = [0.0] * 6
-        for k in range(6):
-            raw = self._true[k] + bias[k] + p.noise_std[k] * draws[k]
-            limit = p.rated_range[k]
+        gauge = []
+        for k, (true, b, std, draw, limit) in enumerate(zip(
+                self._true, bias, p.noise_std, draws, p.rated_range, strict=False)):
+            raw = true + b + std * draw
             if raw > limit or raw < -limit:
                 status |= 1 << k
                 raw = limit if raw > 0 else -limit
-            gauge[k] = raw
+            gauge.append(raw)
         if status:
             status |= Status.RANGE_EXCEEDED | Status.ANY_ERROR
 
@@ -334,12 +346,19 @@ class FtSensorModel:
         if self._tau is not None:
             status |= Status.FILTER_ON
 
-        counts = tuple(
-            int(np.rint(v * c)) for v, c in zip(reading, p.counts_per_unit, strict=True)
-        )
+        counts = _quantise(reading, p.counts_per_unit)
         self.counter = (self.counter + 1) & U32_MAX
         self.last = FtSample(t_us, self.counter, counts, status)
         return self.last
+
+    def _draws(self) -> list[float]:
+        """This sample's DRAWS_PER_SAMPLE standard normals (always 12)."""
+        start = self._next_draw
+        if start >= len(self._drawn):
+            self._drawn = self._rng.standard_normal(DRAWS_PER_SAMPLE * DRAW_BATCH).tolist()
+            start = 0
+        self._next_draw = start + DRAWS_PER_SAMPLE
+        return self._drawn[start:start + DRAWS_PER_SAMPLE]
 
     def _filter(self, u: list[float], dt_s: float) -> list[float]:
         if self._tau is None:

@@ -26,6 +26,7 @@ What one run does (docs/harness.md):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import threading
 import time
@@ -146,6 +147,12 @@ def _signal_names() -> tuple[str, ...]:
 
 
 SIGNALS = _signal_names()
+
+
+@functools.cache
+def _joint_columns(joints: int) -> tuple[tuple[str, str, str, str], ...]:
+    """Per joint the row's q, cmd_q, sw and cw column names (made once, not every row)."""
+    return tuple((f"q{j}", f"cmd_q{j}", f"sw{j}", f"cw{j}") for j in range(1, joints + 1))
 
 
 class Bench:
@@ -538,22 +545,23 @@ class Bench:
         if self._axes is None:
             self._axes = self._joint_axes()
         stopped_all = True
-        for j, (maestro, off, rad_per_count) in enumerate(self._axes, start=1):
-            row[f"q{j}"] = float(state.q[j - 1])
-            row[f"cmd_q{j}"] = float(maestro.od.get(0x60C1 + off, 1)) * rad_per_count
-            sw = int(maestro.od.get(0x6041 + off, 0))
-            cw = int(maestro.od.get(0x6040 + off, 0))
-            row[f"sw{j}"], row[f"cw{j}"] = float(sw), float(cw)
-            halted = (cw & QUICK_STOP_MASK == QUICK_STOP_VALUE) or any(
-                sw & m == v for m, v in STOPPED)
-            stopped_all = stopped_all and halted
+        for (maestro, off, rad_per_count), q, (k_q, k_cmd, k_sw, k_cw) in zip(
+                self._axes, state.q.tolist(), _joint_columns(len(self._axes)), strict=False):
+            get = maestro.od.get
+            row[k_q] = q
+            row[k_cmd] = float(get(0x60C1 + off, 1)) * rad_per_count
+            sw = int(get(0x6041 + off, 0))
+            cw = int(get(0x6040 + off, 0))
+            row[k_sw], row[k_cw] = float(sw), float(cw)
+            if stopped_all:  # halted? (once one axis is not, the rest need not be asked)
+                stopped_all = cw & QUICK_STOP_MASK == QUICK_STOP_VALUE or any(
+                    sw & m == v for m, v in STOPPED)
         if stopped_all and not self._safe_stop_seen:
             self._safe_stop_seen = True
             self.event("safe_stop")
             if self.settings.reel_interlock:
                 world.environment.stop_reel(arm.loop.clock.now_us)
-        pose = state.tool_pose
-        row["tool_x"], row["tool_y"], row["tool_z"] = (float(v) for v in pose[:3, 3])
+        row["tool_x"], row["tool_y"], row["tool_z"] = state.tool_pose[:3, 3].tolist()
         if sample is not None:
             row.update(gap=sample.gap, lateral_offset=sample.lateral_offset,
                        misalignment=sample.misalignment, lever_arm=sample.lever_arm,
@@ -562,11 +570,9 @@ class Bench:
                        seat_force=sample.seat_force, adapter_lift=sample.adapter_lift,
                        contact_fz=sample.cable_tension - sample.seat_force,
                        captured=float(sample.captured), latched=float(sample.latched))
-            for key, value in zip(("contact_fx", "contact_fy", "contact_tx", "contact_ty",
-                                   "contact_tz"),
-                                  (sample.wrench_contact[i] for i in (0, 1, 3, 4, 5)),
-                                  strict=True):
-                row[key] = float(value)
+            fx, fy, _fz, tx, ty, tz = sample.wrench_contact
+            row.update(contact_fx=float(fx), contact_fy=float(fy), contact_tx=float(tx),
+                       contact_ty=float(ty), contact_tz=float(tz))
         else:
             for key in SIGNALS:
                 row.setdefault(key, math.nan)  # no plant yet: not a zero force

@@ -195,25 +195,28 @@ class BenchClock:
             raise ValueError(f"advance_to({t_us}) would move time backwards from {now} µs")
         heap = self._heap
         pop = heapq.heappop
-        push = heapq.heappush
+        replace = heapq.heapreplace
         fired = 0
         while heap and heap[0][0] <= t_us:
-            entry = pop(heap)
+            entry = heap[0]
             timer = entry[2]
             if timer._entry is not entry:
+                pop(heap)
                 self._stale -= 1
                 continue  # cancelled or rescheduled
             due = entry[0]
             self._now = due
             period = timer.period_us
             if period:
-                # Re-arm before the callback, so that the callback may cancel/reschedule.
+                # Re-arm before the callback, so that the callback may cancel/reschedule;
+                # one sift replaces this entry by the next (keys are unique: same order).
                 nxt = due + period
                 new_entry = (nxt, entry[1], timer)
                 timer._entry = new_entry
                 timer.due_us = nxt
-                push(heap, new_entry)
+                replace(heap, new_entry)
             else:
+                pop(heap)
                 timer._entry = None
                 timer.due_us = None
             fired += 1

@@ -48,6 +48,7 @@ Decisions where CiA 301 leaves room (PDO-specific ones are in pdo.py):
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Mapping
 from pathlib import Path
@@ -122,6 +123,11 @@ EMCY_RPDO_LENGTH = 0x8210  # PDO not processed due to length error
 
 SDO_RX_BASE = 0x600
 SDO_TX_BASE = 0x580
+
+#: The states the per-frame handlers compare with, looked up once (an enum attribute or
+#: property costs a lookup per frame): OPERATIONAL, and those that allow EMCY and SYNC.
+_OPERATIONAL = NmtState.OPERATIONAL
+_EMCY_AND_SYNC_STATES = frozenset(s for s in NmtState if s.allows_emcy_and_sync)
 
 #: Status objects: neither saved by 0x1010 nor brought back by reset communication.
 _STATUS_OBJECTS = frozenset({0x1001, 0x1002, 0x1003, STORE_INDEX, RESTORE_INDEX})
@@ -593,7 +599,7 @@ class EmulatedNode:
         self.sync_producer.configure(self._sync_config)
 
     def _on_sync_frame(self, msg: can.Message) -> None:
-        if not self.online or not self.state.allows_emcy_and_sync or msg.is_remote_frame:
+        if not self.online or self.state not in _EMCY_AND_SYNC_STATES or msg.is_remote_frame:
             return
         data = msg.data
         if len(data) > 1:
@@ -601,7 +607,7 @@ class EmulatedNode:
         self._process_sync(data[0] if data else None)
 
     def _produce_sync(self, counter: int | None) -> None:
-        if not self.online or not self.state.allows_emcy_and_sync:
+        if not self.online or self.state not in _EMCY_AND_SYNC_STATES:
             return
         self._send(self._sync_config.cob_id, b"" if counter is None else bytes((counter,)))
         self._process_sync(counter)  # the hub never hands a node its own frames
@@ -646,7 +652,7 @@ class EmulatedNode:
             del self._rpdo_subs[rpdo.number]
         if wanted is not None:
             self._rpdo_subs[rpdo.number] = self.hub.subscribe(
-                wanted, lambda msg, r=rpdo: self._on_rpdo_frame(r, msg), self.name
+                wanted, functools.partial(self._on_rpdo_frame, rpdo), self.name
             )
 
     def _rebuild_tables(self) -> None:
@@ -674,23 +680,24 @@ class EmulatedNode:
             self._send(tpdo.params.cob_id, data)
 
     def _on_rpdo_frame(self, rpdo: Rpdo, msg: can.Message) -> None:
-        if not self.online or self.state is not NmtState.OPERATIONAL or msg.is_remote_frame:
+        if not self.online or self.state is not _OPERATIONAL or msg.is_remote_frame:
             return
         if rpdo.on_frame(bytes(msg.data)) and self.emcy.is_active(EMCY_RPDO_LENGTH):
             self.emcy.clear_error(EMCY_RPDO_LENGTH)
 
     def _apply_rpdo(self, rpdo: Rpdo, data: bytes) -> None:
-        od = self.od
-        for index, sub, start, end, dummy in rpdo.layout.slices:
-            if dummy:
-                continue
+        on_write = self.on_od_write
+        data = bytes(data)  # the dictionary holds bytes (a no-op for the node's own frames)
+        # The compiled mapping stands for the SDO checks of existence, access and length:
+        # only the value is checked (range), as an SDO download of the field would.
+        for index, sub, start, end, check, store in rpdo.layout.writes:
             raw = data[start:end]
             try:
-                value = od.sdo_check_write(index, sub, raw)
-                self.on_od_write(index, sub, value)
+                value = check(raw)
+                on_write(index, sub, value)
             except SdoAbort:
                 continue  # refused field (range, device): the others still apply
-            od.set_raw(index, sub, raw)
+            store(raw)
         self.on_rpdo(rpdo.number)
 
     def _rpdo_length_error(self, rpdo: Rpdo, data: bytes) -> None:
@@ -710,7 +717,7 @@ class EmulatedNode:
         for peer in peers:
             if peer not in self._hb_subs:
                 self._hb_subs[peer] = self.hub.subscribe(
-                    HEARTBEAT_BASE + peer, lambda msg, p=peer: self._on_peer_heartbeat(p, msg),
+                    HEARTBEAT_BASE + peer, functools.partial(self._on_peer_heartbeat, peer),
                     self.name,
                 )
 
@@ -746,7 +753,7 @@ class EmulatedNode:
     # ================================================================== sending
 
     def _send_emcy(self, cob_id: int, data: bytes) -> None:
-        if self.state.allows_emcy_and_sync:
+        if self.state in _EMCY_AND_SYNC_STATES:
             self._send(cob_id, data)
 
     def _send(self, cob_id: int, data: bytes) -> None:

@@ -1,8 +1,9 @@
 """The object dictionary of one emulated node: values as raw little-endian bytes per (index, sub).
 
 Why raw bytes: SDO and PDO both move bytes, so keeping the bytes makes the PDO engine's
-per-SYNC work a dict lookup and a slice (`get_raw`/`set_raw`), and the SDO path decodes only
-to check access, length and range. Metadata (data type, access, limits, default, PDO
+per-SYNC work a dict lookup and a slice (`get_raw`/`set_raw`, or the `raw_reader` /
+`raw_writer` a compiled mapping binds once), and the SDO path decodes only to check access,
+length and range. Metadata (data type, access, limits, default, PDO
 mappability) stays in canopen's `ODVariable`, built by `canopen.import_od(eds, node_id)`
 with `$NODEID` already resolved.
 
@@ -31,9 +32,10 @@ UNSIGNED32 and an SDO write is refused as read-only.
 
 from __future__ import annotations
 
-import math
+import functools
+import operator
 import struct
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any, Final
 
 from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
@@ -78,9 +80,11 @@ _U32 = struct.Struct("<L")
 
 
 class _Meta:
-    """What the SDO checks need per entry, precomputed once so a check is a few comparisons."""
+    """What the SDO checks and the codecs need per entry, worked out once so a check or a
+    device write is a few comparisons and one pack (the PDO hot path goes through it)."""
 
-    __slots__ = ("codec", "dummy", "max_len", "readable", "size", "var", "writable")
+    __slots__ = ("boolean", "codec", "dummy", "high", "integer", "low", "max_len", "odd_width",
+                 "pack", "readable", "size", "unpack", "var", "writable")
 
     def __init__(self, var: ODVariable, max_len: int, dummy: bool) -> None:
         self.var = var
@@ -91,6 +95,62 @@ class _Meta:
         access = (var.access_type or "rw").lower()
         self.readable = "r" in access or access == "const"
         self.writable = "w" in access and not dummy
+        self.integer = var.data_type in dt.INTEGER_TYPES
+        self.boolean = var.data_type == dt.BOOLEAN
+        # 24-, 40-, 48-, 56-bit integers: their pack cuts bytes off, so a value may not fit
+        self.odd_width = isinstance(self.codec, (IntegerN, UnsignedN))
+        #: The codec's pack when a value of the type packs to exactly what `encode` gives
+        #: (any struct type but the odd widths): `ObjectStore.set`'s fast path.
+        self.pack: Callable[[Any], bytes] | None = (
+            self.codec.pack if self.codec is not None and not self.odd_width else None)
+        #: The codec's unpack (a 1-tuple), None for variable-length types.
+        self.unpack: Callable[[bytes], tuple[Any]] | None = (
+            self.codec.unpack if self.codec is not None else None)
+        # EDS limits, checked for fixed-size types only
+        self.low = var.min if self.codec is not None else None
+        self.high = var.max if self.codec is not None else None
+
+    def decode(self, data: bytes) -> Any:
+        """The value of raw bytes: int, float, bool, str or bytes."""
+        if self.unpack is not None:
+            return self.unpack(data)[0]
+        if self.var.data_type in (dt.DOMAIN, dt.OCTET_STRING):
+            return bytes(data)
+        return self.var.decode_raw(data)
+
+    def encode(self, value: Any) -> bytes:
+        """Raw bytes of a value; ValueError if it does not fit the data type."""
+        codec = self.codec
+        if codec is not None:
+            if self.integer:
+                value = int(value)
+            try:
+                packed = codec.pack(value)
+            except struct.error as exc:
+                raise ValueError(f"{value!r} does not fit {self.var.name}: {exc}") from None
+            if self.odd_width and codec.unpack(packed)[0] != value:
+                raise ValueError(f"{value!r} does not fit {self.var.name}")
+            return bytes(packed)
+        if isinstance(value, (bytes, bytearray, memoryview)):
+            return bytes(value)
+        if self.var.data_type in (dt.DOMAIN, dt.OCTET_STRING):
+            return bytes(value)
+        return bytes(self.var.encode_raw(value))
+
+    def check_value(self, data: bytes) -> Any:
+        """The decoded value of ``data``, or `SdoAbort` for an invalid BOOLEAN or a value
+        outside the EDS limits: the part of an SDO download's checks that depends on the
+        value (existence, access and length are the caller's, or a compiled RPDO's)."""
+        value = self.decode(data)
+        if self.boolean and data[0] > 1:
+            raise SdoAbort(VALUE_RANGE, "BOOLEAN must be 0 or 1")
+        # (a NaN compares false with either limit: it is never out of range)
+        low, high = self.low, self.high
+        if low is not None and value < low:
+            raise SdoAbort(VALUE_TOO_LOW, f"{value} < {low}")
+        if high is not None and value > high:
+            raise SdoAbort(VALUE_TOO_HIGH, f"{value} > {high}")
+        return value
 
 
 class ObjectStore:
@@ -195,25 +255,61 @@ class ObjectStore:
         """Raw little-endian bytes of (index, sub); the PDO hot path."""
         return self._values[(index, sub)]
 
+    def raw_reader(self, keys: Sequence[Key]) -> Callable[[], bytes]:
+        """A function returning the raw bytes of ``keys`` joined in order, bound once (a
+        TPDO's data at each SYNC); KeyError now if an entry does not exist."""
+        values = self._values
+        for index, sub in keys:
+            self._meta_of(index, sub)
+        if not keys:
+            return lambda: b""
+        if len(keys) == 1:
+            key = keys[0]
+            return lambda: values[key]
+        pick = operator.itemgetter(*keys)  # a tuple of the entries' bytes, in one call
+        return lambda: b"".join(pick(values))
+
+    def raw_writer(self, index: int, sub: int = 0) -> Callable[[bytes], None]:
+        """A function storing raw bytes into (index, sub), bound once (a compiled RPDO field):
+        `set_raw` without the look-up, for bytes of the right length; KeyError now if the
+        entry does not exist."""
+        self._meta_of(index, sub)
+        return functools.partial(self._values.__setitem__, (index, sub))
+
     def set_raw(self, index: int, sub: int, data: bytes | bytearray | memoryview) -> None:
         """Store raw bytes without checks (the caller guarantees the length); KeyError if absent."""
         key = (index, sub)
         if key not in self._values:
-            raise KeyError(f"no entry 0x{index:04X}:{sub:02X}")
+            raise _no_entry(index, sub)
         self._values[key] = bytes(data)
 
     def get(self, index: int, sub: int = 0) -> Any:
         """Decoded value of (index, sub): int, float, bool, str or bytes."""
-        meta = self._meta_of(index, sub)
-        return self._decode(meta, self._values[(index, sub)])
+        key = (index, sub)
+        meta = self._meta.get(key)
+        if meta is None:
+            raise _no_entry(index, sub)
+        raw = self._values[key]
+        unpack = meta.unpack  # the common case without the call to decode
+        return unpack(raw)[0] if unpack is not None else meta.decode(raw)
 
     def set(self, index: int, sub: int, value: Any) -> None:
         """Encode and store a value without access or range checks (device-side write).
 
         Raises ValueError/TypeError if the value does not fit the data type at all.
         """
-        meta = self._meta_of(index, sub)
-        self._values[(index, sub)] = self._encode(meta, value)
+        key = (index, sub)
+        meta = self._meta.get(key)
+        if meta is None:
+            raise _no_entry(index, sub)
+        pack = meta.pack
+        if pack is not None:  # the device's own values are plain ints and floats
+            try:
+                self._values[key] = pack(value)
+                return
+            except struct.error:
+                pass  # not a plain value of the type: encode converts it, or says why
+        self._values[key] = meta.encode(value)
 
     # ----------------------------------------------------------------- SDO side
 
@@ -251,16 +347,13 @@ class ObjectStore:
                 raise SdoAbort(LENGTH_MISMATCH, f"{len(data)} bytes for a {meta.size}-byte entry")
         elif len(data) > meta.max_len:
             raise SdoAbort(LENGTH_TOO_HIGH, f"{len(data)} bytes, at most {meta.max_len}")
-        value = self._decode(meta, bytes(data))
-        var = meta.var
-        if var.data_type == dt.BOOLEAN and data[0] > 1:
-            raise SdoAbort(VALUE_RANGE, "BOOLEAN must be 0 or 1")
-        if meta.codec is not None and not (isinstance(value, float) and math.isnan(value)):
-            if var.min is not None and value < var.min:
-                raise SdoAbort(VALUE_TOO_LOW, f"{value} < {var.min}")
-            if var.max is not None and value > var.max:
-                raise SdoAbort(VALUE_TOO_HIGH, f"{value} > {var.max}")
-        return value
+        return meta.check_value(bytes(data))
+
+    def value_check(self, index: int, sub: int = 0) -> Callable[[bytes], Any]:
+        """The value part of `sdo_check_write` for (index, sub), for a caller that has
+        already made sure of existence, access and length (a compiled RPDO mapping): takes
+        the entry's raw bytes, returns the decoded value or raises `SdoAbort`."""
+        return self._meta_of(index, sub).check_value
 
     # -------------------------------------------------- defaults and snapshots
 
@@ -299,39 +392,15 @@ class ObjectStore:
         try:
             return self._meta[(index, sub)]
         except KeyError:
-            raise KeyError(f"no entry 0x{index:04X}:{sub:02X}") from None
+            raise _no_entry(index, sub) from None
 
     @staticmethod
-    def _decode(meta: _Meta, data: bytes) -> Any:
-        if meta.codec is not None:
-            value = meta.codec.unpack(data)[0]
-            return value
-        if meta.var.data_type in (dt.DOMAIN, dt.OCTET_STRING):
-            return bytes(data)
-        return meta.var.decode_raw(data)
-
-    @staticmethod
-    def _encode(meta: _Meta, value: Any) -> bytes:
-        if meta.codec is not None:
-            if meta.var.data_type in dt.INTEGER_TYPES:
-                value = int(value)
-            try:
-                packed = bytes(meta.codec.pack(value))
-            except struct.error as exc:
-                raise ValueError(f"{value!r} does not fit {meta.var.name}: {exc}") from None
-            odd_width = isinstance(meta.codec, (IntegerN, UnsignedN))
-            if odd_width and meta.codec.unpack(packed)[0] != value:
-                raise ValueError(f"{value!r} does not fit {meta.var.name}")
-            return packed
-        if isinstance(value, (bytes, bytearray, memoryview)):
-            return bytes(value)
-        if meta.var.data_type in (dt.DOMAIN, dt.OCTET_STRING):
-            return bytes(value)
-        return bytes(meta.var.encode_raw(value))
-
-    @classmethod
-    def _default_bytes(cls, meta: _Meta) -> bytes:
+    def _default_bytes(meta: _Meta) -> bytes:
         default = meta.var.default
         if default is None:
             return bytes(meta.size or 0)
-        return cls._encode(meta, default)
+        return meta.encode(default)
+
+
+def _no_entry(index: int, sub: int) -> KeyError:
+    return KeyError(f"no entry 0x{index:04X}:{sub:02X}")

@@ -2,9 +2,11 @@
 
 Mapping is compiled once, when the master finishes a remap (0x1600+n / 0x1A00+n sub 0) or
 at reset, into a :class:`PdoLayout`: the keys to join for a TPDO and the byte slices to
-cut for an RPDO. Per SYNC a TPDO is then one join of raw object-dictionary bytes and one
-frame; nothing is decoded. TPDO data is read from the object dictionary at send time, so
-there is no second copy of the values to go stale.
+cut for an RPDO, each RPDO field with its value check and store bound. Per SYNC a TPDO is
+then one join of raw object-dictionary bytes and one frame; nothing is decoded. An RPDO
+field is decoded once, for its range check and the device hook, then stored as received.
+TPDO data is read from the object dictionary at send time, so there is no second copy of
+the values to go stale.
 
 Decisions where CiA 301 leaves a choice (documented here, tested in tests/canopen):
 
@@ -30,7 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .sdo_abort import (
     DEVICE_STATE,
@@ -137,6 +139,11 @@ class PdoLayout:
     slices: tuple[tuple[int, int, int, int, bool], ...]
     #: Frame length in bytes.
     size: int
+    #: (index, sub, start, end, value check, store) per field but the dummies, for applying
+    #: an RPDO: ``ObjectStore.value_check`` (the mapping already guarantees what else an
+    #: SDO download would check: existence, access, length) and ``ObjectStore.raw_writer``.
+    writes: tuple[tuple[int, int, int, int, Callable[[bytes], Any], Callable[[bytes], None]],
+                  ...] = ()
 
 
 EMPTY_LAYOUT = PdoLayout((), (), (), 0)
@@ -164,8 +171,12 @@ def build_layout(store: ObjectStore, entries: Sequence[int], is_tpdo: bool) -> P
         start = (bits_total - bits) // 8
         fields.append(MappedField(var.qualname, index, sub, bits, int(var.data_type or 0)))
         slices.append((index, sub, start, start + bits // 8, store.is_dummy(index, sub)))
+    writes = tuple((index, sub, start, end, store.value_check(index, sub),
+                    store.raw_writer(index, sub))
+                   for index, sub, start, end, dummy in slices if not dummy)
     return PdoLayout(
-        tuple(fields), tuple((f.index, f.sub) for f in fields), tuple(slices), bits_total // 8
+        tuple(fields), tuple((f.index, f.sub) for f in fields), tuple(slices), bits_total // 8,
+        writes,
     )
 
 
@@ -323,6 +334,19 @@ class Tpdo(_Pdo):
         self._inhibit_timer: Timer | None = None
         self._event_timer: Timer | None = None
         self._event_due = 0
+        self._compile()
+
+    def load(self) -> None:
+        super().load()
+        self._compile()
+
+    def _compile(self) -> None:
+        """What each SYNC looks at, worked out when parameters and mapping are (re)read:
+        the transmission kind and the reader that joins the mapped objects' bytes."""
+        self._is_cyclic = self.cyclic
+        self._is_acyclic = self.acyclic
+        self._is_event = self.event_driven
+        self._read = self.store.raw_reader(self.layout.keys)
 
     def _layout_changed(self) -> None:
         self.frozen = None  # a frozen TPDO holds data of its new layout from the next send
@@ -391,7 +415,7 @@ class Tpdo(_Pdo):
         """A SYNC arrived (node OPERATIONAL): send if this SYNC is ours."""
         if not self.active:
             return
-        if self.cyclic:
+        if self._is_cyclic:
             if self._waiting_start:
                 if counter is None or counter != self.params.sync_start:
                     return
@@ -403,7 +427,7 @@ class Tpdo(_Pdo):
             if self._countdown <= 0:
                 self._countdown = self.params.trans_type
                 self._send()
-        elif self.acyclic:
+        elif self._is_acyclic:
             data = self._sample()
             if self._pending or data != self._last:
                 self._send(data)
@@ -443,9 +467,7 @@ class Tpdo(_Pdo):
         frozen = self.frozen
         if frozen is not None:
             return frozen
-        get = self.store.get_raw
-        keys = self.layout.keys
-        data = get(*keys[0]) if len(keys) == 1 else b"".join([get(i, s) for i, s in keys])
+        data = self._read()
         if self.freezing:  # frozen after a remap: hold the first data of the new layout
             self.frozen = data
         return data
@@ -457,7 +479,7 @@ class Tpdo(_Pdo):
         self._last = data
         now = self.clock.now_us
         self._inhibit_until = now + self.params.inhibit_us
-        if self.event_driven and self.params.event_us:
+        if self._is_event and self.params.event_us:
             self._event_due = now + self.params.event_us
         self.sent += 1
         self._transmit(self, data)
@@ -510,6 +532,11 @@ class Rpdo(_Pdo):
         self._length_error = length_error
         self.buffered: bytes | None = None
         self.received = 0
+        self._is_sync = self.synchronous
+
+    def load(self) -> None:
+        super().load()
+        self._is_sync = self.synchronous  # what each frame looks at, set when (re)read
 
     @property
     def synchronous(self) -> bool:
@@ -525,7 +552,7 @@ class Rpdo(_Pdo):
             self._length_error(self, data)
             return False
         self.received += 1
-        if self.synchronous:
+        if self._is_sync:
             self.buffered = data
         else:
             self._apply(self, data)

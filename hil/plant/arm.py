@@ -145,7 +145,7 @@ class ArmPlant:
     def update(self) -> ArmState:
         """Read the joint angles now and evaluate the chain."""
         q = np.array(self._read(), dtype=float)
-        frames = np.array(self.chain.frames(q))
+        frames = self.chain.frames_array(q)
         self._state = ArmState(q=q, frames=frames, tool_pose=frames[-1])
         return self._state
 
@@ -166,10 +166,9 @@ class ArmPlant:
             tau = np.zeros(self.chain.joint_count)
         else:
             tau = joint_torques(self.state.frames, force, moment, point)
-        for i, device in enumerate(self._loaded):
+        for i, (device, value) in enumerate(zip(self._loaded, tau.tolist(), strict=True)):
             if device is None:
                 continue
-            value = float(tau[i])
             if self._sent[i] != value:
                 device.set_load_torque(value)
                 self._sent[i] = value

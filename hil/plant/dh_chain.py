@@ -14,13 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def _rot_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array(
-        [[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
-    )
-
-
 def _rot_x(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array(
@@ -55,6 +48,12 @@ class DHChain:
             _translate(0.0, 0.0, r.d) @ _translate(r.a, 0.0, 0.0) @ _rot_x(r.alpha)
             for r in self.rows
         ]
+        self._offsets = np.array([r.offset for r in self.rows], dtype=float)
+        # Every joint's Rz with cos = sin = 0: frames_array fills in the rotation part.
+        self._rot_template = np.zeros((len(self.rows), 4, 4))
+        self._rot_template[:, 2, 2] = self._rot_template[:, 3, 3] = 1.0
+        self._frames_template = np.zeros((len(self.rows) + 1, 4, 4))
+        self._frames_template[0] = self.base
 
     @classmethod
     def from_table(
@@ -70,11 +69,29 @@ class DHChain:
 
     def frames(self, q: Sequence[float]) -> list[np.ndarray]:
         """Base frame then each link frame in the base, n + 1 matrices."""
-        if len(q) != self.joint_count:
-            raise ValueError(f"expected {self.joint_count} joint angles, got {len(q)}")
-        out = [self.base]
-        for angle, row, fixed in zip(q, self.rows, self._fixed, strict=True):
-            out.append(out[-1] @ _rot_z(float(angle) + row.offset) @ fixed)
+        return list(self.frames_array(q))
+
+    def frames_array(self, q: Sequence[float]) -> np.ndarray:
+        """`frames` as one (n + 1, 4, 4) array: the same matrix products (frame · Rz · fixed,
+        left to right), with every joint's Rz made at once and each product written in
+        place (the plant evaluates the chain at every SYNC: a few numpy calls, not dozens)."""
+        n = self.joint_count
+        if len(q) != n:
+            raise ValueError(f"expected {n} joint angles, got {len(q)}")
+        angles = np.asarray(q, dtype=float) + self._offsets
+        c, s = np.cos(angles), np.sin(angles)
+        rots = self._rot_template.copy()
+        rots[:, 0, 0] = c
+        rots[:, 0, 1] = -s
+        rots[:, 1, 0] = s
+        rots[:, 1, 1] = c
+        out = self._frames_template.copy()  # the base frame, then the links' to fill in
+        frames, turns = list(out), list(rots)  # the views, made in one call each
+        turned = np.empty((4, 4))
+        matmul = np.matmul
+        for i, fixed in enumerate(self._fixed):
+            matmul(frames[i], turns[i], out=turned)
+            matmul(turned, fixed, out=frames[i + 1])
         return out
 
     def tool_pose(self, q: Sequence[float]) -> np.ndarray:
