@@ -147,14 +147,11 @@ def test_many_frames_in_order_both_ways(attached) -> None:
     client = bridge.open_remote_bus()
     try:
         assert wait_until(lambda: bridge.client_count == 1)
-        for seq in range(n):
-            owner.send(std(0x181, seq.to_bytes(4, "little")))
-        got = recv_n(client, n, timeout=30)
-        assert [int.from_bytes(m.data, "little") for m in got] == list(range(n))
-        for seq in range(n):
-            client.send(std(0x201, seq.to_bytes(4, "little")))
-        got = recv_n(owner, n, timeout=30)
-        assert [int.from_bytes(m.data, "little") for m in got] == list(range(n))
+        for sender, receiver, cob_id in ((owner, client, 0x181), (client, owner, 0x201)):
+            for seq in range(n):
+                sender.send(std(cob_id, seq.to_bytes(4, "little")))
+            got = recv_n(receiver, n, timeout=30)
+            assert [int.from_bytes(m.data, "little") for m in got] == list(range(n))
     finally:
         close_bus(client)
 
@@ -189,7 +186,7 @@ def test_a_client_that_does_not_read_never_blocks_the_owner(attached) -> None:
         assert len(got) == n
         # and the stuck one gets its backlog, in order, once it reads
         stuck.settimeout(10)
-        buf, frames = bytearray(), []
+        frames: list[tuple[int, bytes]] = []
         fr = FrameReader()
         frames += list(fr.feed(response.split(b"\r\n\r\n", 1)[1]))
         while len(frames) < n + 1:  # + the bus_response
@@ -199,7 +196,6 @@ def test_a_client_that_does_not_read_never_blocks_the_owner(attached) -> None:
         seqs = [int.from_bytes(decode_binary(p).data, "little")  # type: ignore[union-attr]
                 for op, p in frames if op == BINARY]
         assert seqs == list(range(n))
-        del buf
     finally:
         stuck.close()
         close_bus(reader)
