@@ -33,6 +33,7 @@ import canopen
 
 from hil.canopen.bridge import LoopbackBridge
 from hil.canopen.busconfig import BusConfig, open_bus, unique_virtual_channel
+from hil.canopen.clock import Timer
 from hil.canopen.hub import FrameHub
 from hil.canopen.loop import EmulationLoop, ExpectedResponses, LockstepResult
 from hil.canopen.node import EmulatedNode
@@ -132,7 +133,16 @@ class EmulatedArm:
         if expected is None:
             expected = self.expected_responses()
         return self.loop.run_lockstep(self.sync_hub, expected, cycles=cycles, until=until,
-                                      timeout_s=timeout_s, quiet_s=quiet_s)
+                                      timeout_s=timeout_s, quiet_s=quiet_s,
+                                      next_sync=self._next_host_sync)
+
+    def _next_host_sync(self) -> Timer | None:
+        """The timer of the next host SYNC (its producer's), for running ahead."""
+        for spec in self.topology.nodes_on(self.topology.host_bus):
+            timer = self.nodes[spec.name].sync_producer.timer
+            if timer is not None:
+                return timer
+        return None
 
     # -- shutdown --------------------------------------------------------------------------
 

@@ -190,44 +190,63 @@ class BenchClock:
     def advance_to(self, t_us: int) -> int:
         """Run every timer due at or before ``t_us``; return how many callbacks ran."""
         t_us = int(t_us)
-        now = self._now
-        if t_us < now:
-            raise ValueError(f"advance_to({t_us}) would move time backwards from {now} µs")
+        if t_us < self._now:
+            raise ValueError(f"advance_to({t_us}) would move time backwards from {self._now} µs")
         heap = self._heap
-        pop = heapq.heappop
-        replace = heapq.heapreplace
         fired = 0
         while heap and heap[0][0] <= t_us:
-            entry = heap[0]
-            timer = entry[2]
-            if timer._entry is not entry:
-                pop(heap)
-                self._stale -= 1
-                continue  # cancelled or rescheduled
-            due = entry[0]
-            self._now = due
-            period = timer.period_us
-            if period:
-                # Re-arm before the callback, so that the callback may cancel/reschedule;
-                # one sift replaces this entry by the next (keys are unique: same order).
-                nxt = due + period
-                new_entry = (nxt, entry[1], timer)
-                timer._entry = new_entry
-                timer.due_us = nxt
-                replace(heap, new_entry)
-            else:
-                pop(heap)
-                timer._entry = None
-                timer.due_us = None
-            fired += 1
-            try:
-                timer.callback()
-            except Exception as exc:
-                if self.on_error is None:
-                    raise
-                self.on_error(exc, timer)
+            fired += self._fire_first()
         self._now = t_us
         return fired
+
+    def advance_before(self, timer: Timer) -> int:
+        """Run every timer that comes before ``timer`` (due time, then creation order) and
+        stop with ``now_us`` at its due time, right before it would fire; return how many
+        callbacks ran. The lockstep uses it to run a cycle's timers up to the next SYNC
+        while the other side computes. If a callback cancels ``timer``, time stays where
+        the last callback left it."""
+        heap = self._heap
+        fired = 0
+        while heap and (stop := timer._entry) is not None:
+            head = heap[0]
+            if head[0] > stop[0] or (head[0] == stop[0] and head[1] >= stop[1]):
+                break
+            fired += self._fire_first()
+        if (stop := timer._entry) is not None and stop[0] > self._now:
+            self._now = stop[0]
+        return fired
+
+    def _fire_first(self) -> int:
+        """Pop (or re-arm) the heap's first entry and run its callback; 0 for a stale one."""
+        heap = self._heap
+        entry = heap[0]
+        timer = entry[2]
+        if timer._entry is not entry:
+            heapq.heappop(heap)
+            self._stale -= 1
+            return 0  # cancelled or rescheduled
+        due = entry[0]
+        self._now = due
+        period = timer.period_us
+        if period:
+            # Re-arm before the callback, so that the callback may cancel/reschedule;
+            # one sift replaces this entry by the next (keys are unique: same order).
+            nxt = due + period
+            new_entry = (nxt, entry[1], timer)
+            timer._entry = new_entry
+            timer.due_us = nxt
+            heapq.heapreplace(heap, new_entry)
+        else:
+            heapq.heappop(heap)
+            timer._entry = None
+            timer.due_us = None
+        try:
+            timer.callback()
+        except Exception as exc:
+            if self.on_error is None:
+                raise
+            self.on_error(exc, timer)
+        return 1
 
     def advance_by(self, delta_us: int) -> int:
         """``advance_to(now + delta_us)``."""

@@ -60,9 +60,10 @@ class Inbox(queue.Queue[InboxItem]):
         super().__init__()
         self.before_wait: tuple[Callable[[], None], ...] = ()
         self.on_hook_error: Callable[[str, BaseException], None] | None = None
+        self.holding = False  # lockstep ran ahead: what it sent waits (EmulationLoop._lockstep)
 
     def get(self, block: bool = True, timeout: float | None = None) -> InboxItem:
-        if block and self.before_wait:  # also with items queued: they may take a while
+        if block and self.before_wait and not self.holding:  # also with items queued
             self.run_hooks()
         return super().get(block, timeout)
 
@@ -465,6 +466,7 @@ class EmulationLoop:
         until: Callable[[], bool] | None = None,
         timeout_s: float = 1.0,
         quiet_s: float | None = None,
+        next_sync: Callable[[], Timer | None] | None = None,
     ) -> LockstepResult:
         """Run lockstep in the calling thread until ``cycles`` SYNCs, ``until()`` or stop().
 
@@ -477,12 +479,23 @@ class EmulationLoop:
         has come from outside for ``quiet_s`` of wall time — for a phase in which the other
         side's frames cannot be listed in advance (a master's boot: SDO exchanges, then it
         waits for the next SYNC), so time moves on exactly when the other side is idle.
+
+        ``next_sync`` (the SYNC producer's timer, or None while it has none) turns on
+        running ahead: once a SYNC's frames are out and what the SYNC step queued has run,
+        the loop runs the cycle's other timers (servo ticks, heartbeats) up to the next
+        SYNC while the other side computes its answer; the answer is then delivered at the
+        next SYNC's bench time, right before it. Frames sent while running ahead are held
+        back until then (or until something delivered afterwards makes a node send: an
+        SDO answer goes out at once, after them), so the other side sees the same frames
+        in the same order whatever the wall-clock timing: the run stays reproducible.
+        docs/harness.md, "Lockstep", says what this changes and why.
         """
         if cycles is not None and cycles < 0:
             raise ValueError("cycles must be ≥ 0")
         self._enter()
         try:
-            return self._lockstep(sync_hub, expected, cycles, until, timeout_s, quiet_s)
+            return self._lockstep(sync_hub, expected, cycles, until, timeout_s, quiet_s,
+                                  next_sync)
         finally:
             self._leave()
 
@@ -516,6 +529,7 @@ class EmulationLoop:
         until: Callable[[], bool] | None,
         timeout_s: float,
         quiet_s: float | None = None,
+        next_sync: Callable[[], Timer | None] | None = None,
     ) -> LockstepResult:
         clock = self.clock
         items = self._inbox_items
@@ -555,19 +569,43 @@ class EmulationLoop:
                 clock.advance_to(due)
                 synced = sync_hub.sync_count != before
                 if waits and synced and not tracker.done:
-                    self._await_responses(tracker, timeout_s, sync_hub, result)
+                    sent = self._run_ahead(next_sync) if next_sync is not None else None
+                    self._await_responses(tracker, timeout_s, sync_hub, result, sent)
+                    self.inbox.holding = False
                 if quiet_s is not None and synced:
                     self._await_quiet(quiet_s)
                 if until is not None and until():
                     result.stopped_by = "until"
                     break
         finally:
+            self.inbox.holding = False
             if waits:
                 sync_hub.remove_tap(tap)
             result.wall_s = perf() - t0
             result.cycles = sync_hub.sync_count - start_count
             result.bench_time_us = clock.now_us
         return result
+
+    def _run_ahead(self, next_sync: Callable[[], Timer | None]) -> int:
+        """After a SYNC step: hand its frames on, run what it queued, then every timer up
+        to the next SYNC with the frames that sends held back (run_lockstep). Returns the
+        frame count at the end, so the wait can tell when a delivery made a node send."""
+        # What is queued now came before this SYNC's frames went out (e.g. the bench's
+        # record row, which reads this SYNC's state): run it now, at this SYNC's time.
+        # Whatever arrives from now on may answer the SYNC and waits until after.
+        queued = len(self._inbox_items)
+        self.inbox.run_hooks()
+        get = self.inbox.get_nowait
+        for _ in range(queued):
+            self._run_item(get())
+        timer = next_sync()
+        if timer is not None and not self._stopping:
+            self.inbox.holding = True
+            self.clock.advance_before(timer)
+        return self._frames_sent()
+
+    def _frames_sent(self) -> int:
+        return sum(hub.frames_tx for hub in self.hubs.values())
 
     def _wait_for_item(self, timeout_s: float) -> bool:
         try:
@@ -608,8 +646,12 @@ class EmulationLoop:
         timeout_s: float,
         sync_hub: FrameHub,
         result: LockstepResult,
+        sent: int | None = None,
     ) -> None:
-        get = self.inbox.get
+        """Dispatch items until ``tracker`` is done or the time-out. ``sent``: the frame
+        count after running ahead; held frames go out once a delivery makes a node send."""
+        inbox = self.inbox
+        get = inbox.get
         deadline = time.perf_counter() + timeout_s
         while not tracker.done:
             if self._stopping:
@@ -636,6 +678,9 @@ class EmulationLoop:
             except queue.Empty:
                 continue
             self._run_item(item)
+            if inbox.holding and self._frames_sent() != sent:
+                inbox.holding = False  # an answer (SDO, EMCY): out now, after what was held
+                inbox.run_hooks()
 
     # -- thread management ----------------------------------------------------------------
 

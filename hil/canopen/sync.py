@@ -83,6 +83,11 @@ class SyncProducer:
         """True while SYNC frames are scheduled."""
         return self._timer is not None
 
+    @property
+    def timer(self) -> Timer | None:
+        """The timer of the next SYNC (None while stopped): what a lockstep runs ahead to."""
+        return self._timer
+
     def configure(self, config: SyncConfig) -> None:
         """Apply a SYNC configuration now: start, stop, change period or counter."""
         old, self._config = self._config, config

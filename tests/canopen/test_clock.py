@@ -55,6 +55,63 @@ def test_periodic_timers_fire_at_first_plus_k_period_in_global_order(
     assert fired == expected
 
 
+@given(
+    timers=st.lists(st.tuples(st.integers(1, 400), st.integers(0, 1_000)), min_size=1, max_size=6),
+    stop_first=st.integers(0, 1_500),
+    stop_period=st.integers(1, 700),
+    rounds=st.integers(1, 4),
+)
+def test_advance_before_runs_exactly_what_comes_before_the_timer(
+    timers: list[tuple[int, int]], stop_first: int, stop_period: int, rounds: int
+) -> None:
+    """advance_before(t) + advance_to(t's due) fires what advance_to alone would, in the
+    same order; the first part ends right before t (every (due, creation) key below t's)."""
+
+    def run(split: bool) -> list[tuple[int, int]]:
+        clock = BenchClock()
+        fired: list[tuple[int, int]] = []
+        half = len(timers) // 2  # some created before the stop timer, some after
+        others: list[Timer] = []
+
+        def add(i: int, period: int, first: int) -> None:
+            others.append(clock.call_every(period, lambda: fired.append((clock.now_us, i)),
+                                           first_at_us=first))
+
+        for i, (period, first) in enumerate(timers[:half]):
+            add(i, period, first)
+        stop = clock.call_every(stop_period, lambda: fired.append((clock.now_us, -1)),
+                                first_at_us=stop_first)
+        for i, (period, first) in enumerate(timers[half:], start=half):
+            add(i, period, first)
+        for _ in range(rounds):
+            due = stop.due_us
+            assert due is not None
+            if split:
+                before = len(fired)
+                clock.advance_before(stop)
+                assert clock.now_us == due and stop.due_us == due
+                assert (due, -1) not in fired[before:]  # the stop timer itself did not fire
+                key = (due, stop.seq)
+                assert all((t.due_us, t.seq) > key for t in others)  # nothing left before it
+            clock.advance_to(due)
+        return fired
+
+    assert run(split=True) == run(split=False)
+
+
+def test_advance_before_a_timer_cancelled_on_the_way_stops_there() -> None:
+    clock = BenchClock()
+    fired: list[int] = []
+    stop = clock.call_at(1_000, lambda: fired.append(1_000))
+    clock.call_at(300, lambda: fired.append(300))
+    clock.call_at(500, stop.cancel)
+    clock.call_at(700, lambda: fired.append(700))
+    assert clock.advance_before(stop) == 2
+    assert fired == [300] and clock.now_us == 500  # where the cancelling callback ran
+    clock.advance_to(1_000)
+    assert fired == [300, 700]
+
+
 @given(delays=st.lists(st.integers(0, 3), min_size=1, max_size=20))
 def test_timers_armed_by_callbacks_for_now_run_in_the_same_advance(delays: list[int]) -> None:
     clock = BenchClock()
