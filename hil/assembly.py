@@ -127,14 +127,16 @@ class EmulatedArm:
         until: Callable[[], bool] | None = None,
         timeout_s: float = 1.0,
         quiet_s: float | None = None,
+        before_sync: Callable[[], None] | None = None,
     ) -> LockstepResult:
-        """Lockstep on the host SYNC in the calling thread (default expectations:
-        :meth:`expected_responses`; ``quiet_s``: EmulationLoop.run_lockstep)."""
+        """Lockstep on the host SYNC in the calling thread, running ahead to each next SYNC
+        (default expectations: :meth:`expected_responses`; ``quiet_s``, ``before_sync``:
+        EmulationLoop.run_lockstep)."""
         if expected is None:
             expected = self.expected_responses()
         return self.loop.run_lockstep(self.sync_hub, expected, cycles=cycles, until=until,
                                       timeout_s=timeout_s, quiet_s=quiet_s,
-                                      next_sync=self._next_host_sync)
+                                      next_sync=self._next_host_sync, before_sync=before_sync)
 
     def _next_host_sync(self) -> Timer | None:
         """The timer of the next host SYNC (its producer's), for running ahead."""

@@ -182,6 +182,8 @@ class Bench:
         self._sample: DockingSample | None = None
         self._frozen_wall_s = 0.0
         self._later: list[tuple[int, Callable[[], None]]] = []
+        self._ahead: int | None = None  # the host SYNC being prepared before it is sent
+        self._prepared_us: int | None = None  # bench time of the SYNC prepared ahead
         self.wrench_offset = np.zeros(6)  # N, N·m added to what the tool sensor feels
 
     # -- public ------------------------------------------------------------------------------
@@ -207,15 +209,20 @@ class Bench:
     @property
     def control_time(self) -> float:
         """s since the control start (SYNC time of the host bus)."""
-        if self._start_sync is None or self.arm is None:
-            return 0.0
-        return (self.arm.sync_hub.sync_count - self._start_sync) * self._period_s
+        return self.control_cycle * self._period_s
 
     @property
     def control_cycle(self) -> int:
         if self._start_sync is None or self.arm is None:
             return 0
-        return self.arm.sync_hub.sync_count - self._start_sync
+        return self._sync_number - self._start_sync
+
+    @property
+    def _sync_number(self) -> int:
+        """The host SYNC the bench is at: the last one sent, or the next while it is
+        prepared ahead of time (`_before_host_sync`)."""
+        assert self.arm is not None
+        return self.arm.sync_hub.sync_count if self._ahead is None else self._ahead
 
     def event(self, name: str, detail: str = "") -> None:
         self.result.events.append(Event(name, round(self.control_time, 9), self.control_cycle,
@@ -272,7 +279,7 @@ class Bench:
     def after_cycles(self, cycles: int, fn: Callable[[], None]) -> None:
         """Run `fn` (loop thread) at the host SYNC `cycles` from now."""
         assert self.arm is not None
-        self._later.append((self.arm.sync_hub.sync_count + max(1, int(cycles)), fn))
+        self._later.append((self._sync_number + max(1, int(cycles)), fn))
 
     # -- building ----------------------------------------------------------------------------
 
@@ -408,7 +415,8 @@ class Bench:
             # step itself, and a frame the bench drops on purpose would never come.
             expected = ExpectedResponses(self._rpdo_ids & frozenset(self._cob_ids()))
             result = arm.run_lockstep(expected=expected, until=self._should_stop,
-                                      timeout_s=LOCKSTEP_TIMEOUT_S)
+                                      timeout_s=LOCKSTEP_TIMEOUT_S,
+                                      before_sync=self._before_host_sync)
             self.result.lockstep_timeouts = result.timeouts
             self._should_stop()  # records why, when the watcher stopped the loop
         self.result.control_wall_s = time.perf_counter() - t0 - self._frozen_wall_s
@@ -474,11 +482,38 @@ class Bench:
     # -- each host SYNC (loop thread) --------------------------------------------------------
 
     def _on_host_sync(self) -> None:
+        """At each host SYNC, right before the tool sensor samples: the SYNC prepared
+        (unless that was done ahead of it), then the record row queued."""
         if self.arm is None or self.world is None:
             return
+        now_us = self.arm.loop.clock.now_us
+        if self._prepared_us != now_us:
+            self._prepare_sync()
+        self._prepared_us = None
+        if self._start_sync is None:
+            self._sync_us = now_us  # the latest SYNC's bench time
+            return
+        self.arm.loop.call_soon(self._row_now(self.control_time, self._sample))
+
+    def _before_host_sync(self) -> None:
+        """Lockstep, at the next SYNC's bench time before the controller's frames of this
+        cycle are delivered: prepare that SYNC now, while the controller computes. Nothing
+        they carry reaches the plant before the SYNC (set-points are synchronous RPDOs)."""
+        if self.arm is None or self._start_sync is None:
+            return
+        self._ahead = self.arm.sync_hub.sync_count + 1
+        try:
+            self._prepare_sync()
+        finally:
+            self._ahead = None
+        self._prepared_us = self.arm.loop.clock.now_us
+
+    def _prepare_sync(self) -> None:
+        """What a host SYNC needs before the sensor samples: what is due on the timeline,
+        and the plant stepped to the SYNC's time (its wrench fed to the sensor)."""
+        assert self.arm is not None and self.world is not None
         self._run_later()
         if self._start_sync is None:
-            self._sync_us = self.arm.loop.clock.now_us  # the latest SYNC's bench time
             return
         t = self.control_time
         if not self._armed and t >= self.settings.capture_at_s - 1e-9:
@@ -491,13 +526,12 @@ class Bench:
             self._sample = sample
         else:
             self.world.arm.update()
-        self.arm.loop.call_soon(self._row_now(t, self._sample))
 
     def _run_later(self) -> None:
         """What `after_cycles` scheduled for this host SYNC."""
         if not self._later:
             return
-        now = self.arm.sync_hub.sync_count if self.arm is not None else 0
+        now = self._sync_number
         due = [fn for c, fn in self._later if c <= now]
         self._later = [(c, fn) for c, fn in self._later if c > now]
         for fn in due:

@@ -467,6 +467,7 @@ class EmulationLoop:
         timeout_s: float = 1.0,
         quiet_s: float | None = None,
         next_sync: Callable[[], Timer | None] | None = None,
+        before_sync: Callable[[], None] | None = None,
     ) -> LockstepResult:
         """Run lockstep in the calling thread until ``cycles`` SYNCs, ``until()`` or stop().
 
@@ -488,14 +489,17 @@ class EmulationLoop:
         back until then (or until something delivered afterwards makes a node send: an
         SDO answer goes out at once, after them), so the other side sees the same frames
         in the same order whatever the wall-clock timing: the run stays reproducible.
-        docs/harness.md, "Lockstep", says what this changes and why.
+        ``before_sync()`` runs once the loop has run ahead, at the next SYNC's bench time
+        and before the other side's frames are delivered: work for that SYNC that does not
+        depend on them (the bench steps its plant there). docs/harness.md, "Running ahead",
+        says what this changes and why.
         """
         if cycles is not None and cycles < 0:
             raise ValueError("cycles must be ≥ 0")
         self._enter()
         try:
             return self._lockstep(sync_hub, expected, cycles, until, timeout_s, quiet_s,
-                                  next_sync)
+                                  next_sync, before_sync)
         finally:
             self._leave()
 
@@ -530,6 +534,7 @@ class EmulationLoop:
         timeout_s: float,
         quiet_s: float | None = None,
         next_sync: Callable[[], Timer | None] | None = None,
+        before_sync: Callable[[], None] | None = None,
     ) -> LockstepResult:
         clock = self.clock
         items = self._inbox_items
@@ -569,7 +574,8 @@ class EmulationLoop:
                 clock.advance_to(due)
                 synced = sync_hub.sync_count != before
                 if waits and synced and not tracker.done:
-                    sent = self._run_ahead(next_sync) if next_sync is not None else None
+                    sent = (self._run_ahead(next_sync, before_sync) if next_sync is not None
+                            else None)
                     self._await_responses(tracker, timeout_s, sync_hub, result, sent)
                     self.inbox.holding = False
                 if quiet_s is not None and synced:
@@ -586,7 +592,9 @@ class EmulationLoop:
             result.bench_time_us = clock.now_us
         return result
 
-    def _run_ahead(self, next_sync: Callable[[], Timer | None]) -> int:
+    def _run_ahead(
+        self, next_sync: Callable[[], Timer | None], before_sync: Callable[[], None] | None
+    ) -> int:
         """After a SYNC step: hand its frames on, run what it queued, then every timer up
         to the next SYNC with the frames that sends held back (run_lockstep). Returns the
         frame count at the end, so the wait can tell when a delivery made a node send."""
@@ -602,6 +610,11 @@ class EmulationLoop:
         if timer is not None and not self._stopping:
             self.inbox.holding = True
             self.clock.advance_before(timer)
+            if before_sync is not None and timer.due_us == self.clock.now_us:
+                try:
+                    before_sync()
+                except Exception as exc:
+                    self.report_error("lockstep before_sync", exc)
         return self._frames_sent()
 
     def _frames_sent(self) -> int:

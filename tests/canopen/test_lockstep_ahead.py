@@ -1,7 +1,8 @@
 """Lockstep running ahead (EmulationLoop.run_lockstep with ``next_sync``): while the other
-side computes its answer to SYNC n, the loop runs the timers up to SYNC n+1; what they send
-waits until the answer is in (or goes out at once, after them, when a delivery makes a node
-answer), and the answer is delivered at SYNC n+1's bench time, right before it.
+side computes its answer to SYNC n, the loop runs the timers up to SYNC n+1 and then
+``before_sync``; what they send waits until the answer is in (or goes out at once, after
+them, when a delivery makes a node answer), and the answer is delivered at SYNC n+1's
+bench time, right before it.
 
 The rig: the hub on the bridge's attached bus, a python-can-remote client in a thread as
 "the controller", a SYNC producer, a heartbeat between SYNCs, a TPDO per SYNC and an SDO
@@ -94,8 +95,10 @@ def test_running_ahead_holds_a_cycles_frames_and_delivers_the_answer_before_the_
         try:
             assert wait_until(lambda: bridge.client_count == 1)
             controller.thread.start()
-            result = loop.run_lockstep(hub, ExpectedResponses({TPDO, ANSWER}), cycles=CYCLES,
-                                       timeout_s=2.0, next_sync=lambda: sync)
+            result = loop.run_lockstep(
+                hub, ExpectedResponses({TPDO, ANSWER}), cycles=CYCLES, timeout_s=2.0,
+                next_sync=lambda: sync,
+                before_sync=lambda: taps.append((loop.clock.now_us, 0, "before_sync")))
             sent = [cob for _, cob, d in taps if d == "tx"]  # all written when it returns
             assert wait_until(lambda: len(controller.received) >= len(sent))
         finally:
@@ -116,6 +119,12 @@ def test_running_ahead_holds_a_cycles_frames_and_delivers_the_answer_before_the_
         t, _, _ = taps[at]
         assert t == (k + 1) * PERIOD_US
         assert k == CYCLES or taps[at + 1][:2] == ((k + 1) * PERIOD_US, SYNC)
+    # before_sync ran once per cycle at the next SYNC's time, before the answer came in.
+    for k in range(1, CYCLES + 1):
+        at = [i for i, (_, _, d) in enumerate(taps) if d == "before_sync"][k - 1]
+        assert taps[at][0] == (k + 1) * PERIOD_US
+        assert all(cob != ANSWER or t < taps[at][0] for t, cob, _ in taps[:at])
+        assert taps[at + 1][1] in (ANSWER, SDO_RX)
     sdo = next(t for t, cob, d in taps if cob == SDO_RX)
     assert sdo == (SDO_CYCLE + 1) * PERIOD_US
     # The beats kept their own times, all of them before the next SYNC's answer.
