@@ -45,6 +45,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+LOCKSTEP_POLL_S = 0.003  # s of polling before the lockstep sleeps on its inbox (running ahead)
+
 T = TypeVar("T")
 InboxItem = tuple[Callable[[Any], Any], Any]
 StopReason = Literal["cycles", "until", "stopped", "idle"]
@@ -662,11 +664,22 @@ class EmulationLoop:
         sent: int | None = None,
     ) -> None:
         """Dispatch items until ``tracker`` is done or the time-out. ``sent``: the frame
-        count after running ahead; held frames go out once a delivery makes a node send."""
+        count after running ahead; held frames go out once a delivery makes a node send.
+
+        After running ahead the loop polls its inbox for up to LOCKSTEP_POLL_S before it
+        sleeps on it: the answer is usually that close, and a thread asleep on a lock
+        takes 0.1–0.3 ms to wake on a 2-vCPU virtual machine (measured: +8 % cycles/s).
+        """
         inbox = self.inbox
         get = inbox.get
-        deadline = time.perf_counter() + timeout_s
+        items = self._inbox_items
+        now = time.perf_counter
+        deadline = now() + timeout_s
+        poll_until = now() + LOCKSTEP_POLL_S if sent is not None else 0.0
         while not tracker.done:
+            if not items and now() < poll_until and not self._stopping:
+                time.sleep(0)  # lets the bridge's reader thread post the answer
+                continue
             if self._stopping:
                 return
             remaining = deadline - time.perf_counter()
