@@ -38,6 +38,7 @@ import canopen
 from controller.config import AxisMapping, ControllerConfig, NodeConfig
 
 MASTER_NODE_ID = 0x7F  # the controller's own node id: its heartbeat is 0x77F
+NOTIFIER_CYCLE_S = 0.1  # s: canopen notifier read time-out (its stop waits up to this)
 NMT_START = 0x01
 NMT_RESET_COMMUNICATION = 0x82
 HEARTBEAT_BASE = 0x700
@@ -204,6 +205,9 @@ class Master:
     ) -> None:
         self.config = config
         self.network = canopen.Network()
+        # The notifier's read time-out bounds how long stopping it takes (the run loop
+        # reads the bus itself in the cyclic phase: runtime/bus_pump.py).
+        self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
         self._bus_kwargs = bus if bus is not None else self._config_bus(config)
         self.sdo_timeout = sdo_timeout
         self.nodes: dict[str, canopen.RemoteNode] = {}

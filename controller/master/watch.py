@@ -31,11 +31,15 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import canopen
 
 from controller.config import ControllerConfig
 from controller.control.safety import EmcyRecord
+
+if TYPE_CHECKING:
+    from controller.runtime.bus_pump import BusPump
 
 SYNC_COB_ID = 0x080
 EMCY_BASE = 0x080
@@ -88,6 +92,8 @@ class BusWatch:
         self._started: float | None = None
         self._start_cycle = 0
         self._subscriptions: list[tuple[int, Callable[[int, bytearray, float], None]]] = []
+        # While set (the cyclic phase), waits read the bus themselves (runtime/bus_pump.py).
+        self.pump: BusPump | None = None
 
     # -- life cycle --------------------------------------------------------------------------
 
@@ -135,6 +141,9 @@ class BusWatch:
 
     def wait_sync(self, after: int, timeout: float) -> int | None:
         """Block until the cycle count passes `after`; the new count, or None on time-out."""
+        if self.pump is not None:
+            passed = self.pump.wait_for(lambda: self._cycle > after, timeout)
+            return self.cycle if passed else None
         with self._sync_seen:
             if self._sync_seen.wait_for(lambda: self._cycle > after, timeout):
                 return self._cycle

@@ -26,6 +26,7 @@ import canopen
 from controller.config import AxisMapping, ControllerConfig
 from controller.master.boot import Master
 from controller.master.watch import BusWatch
+from controller.runtime.bus_pump import BusPump
 
 AXIS_TPDO = struct.Struct("<HiB")  # statusword, position actual, mode display (7 bytes)
 AXIS_RPDO = struct.Struct("<Hi")  # controlword, IP record position (6 bytes)
@@ -79,6 +80,7 @@ class CyclicIo:
         self._arrived = threading.Condition(self._lock)
         self._frames: dict[int, tuple[int, bytes]] = {}  # COB-ID → (cycle, data)
         self._subscribed = False
+        self.pump: BusPump | None = None  # set: `collect` reads the bus itself (bus_pump.py)
 
     # -- life cycle --------------------------------------------------------------------------
 
@@ -112,6 +114,9 @@ class CyclicIo:
     def collect(self, cycle: int, timeout: float | None = None) -> CycleFrames:
         """The TPDOs of SYNC `cycle`, waiting up to `timeout` (default timeouts.pdo)."""
         wait = self.config.timeouts.pdo if timeout is None else timeout
+        if self.pump is not None:
+            self.pump.wait_for(lambda: self._complete(cycle) or self.watch.cycle > cycle, wait)
+            wait = 0.0
         deadline = time.monotonic() + wait
         with self._arrived:
             while not self._complete(cycle):

@@ -18,6 +18,7 @@ The life of a run (exit codes in `ExitCode`, docs/control.md "Running"):
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import math
@@ -34,6 +35,7 @@ from typing import IO, Any, TextIO
 from controller.config import ControllerConfig
 from controller.control.ft_processing import FtCalibration
 from controller.master import BootError, BusWatch, Master, RebootEvent
+from controller.runtime.bus_pump import BusPump
 from controller.runtime.cycle import (
     ControlCycle,
     CycleInputs,
@@ -146,6 +148,7 @@ class RunLoop:
         self._stop = _Stop()
         self._reboots: list[RebootEvent] = []
         self._reboot_lock = threading.Lock()
+        self._pump: BusPump | None = None  # the cyclic phase's (bus_pump.py)
 
     # -- phases ------------------------------------------------------------------------------
 
@@ -206,6 +209,9 @@ class RunLoop:
         cycle = ControlCycle(config, calibration, hold=self.hold, law=self.law)
         watch.start()
         io.start()
+        pump = BusPump(self.master.network)
+        pump.start()  # from here the loop reads the bus itself while it waits
+        watch.pump = io.pump = self._pump = pump
         last = watch.cycle
         first: int | None = None
         confirm_until: int | None = None
@@ -268,6 +274,8 @@ class RunLoop:
                 last = n
                 sync_lost = False
         finally:
+            watch.pump = io.pump = self._pump = None
+            pump.stop()
             io.stop()
             watch.stop()
 
@@ -288,11 +296,16 @@ class RunLoop:
             if self.config.watch.on_reboot == "abort":
                 return f"node {event.name} (node {event.node}) rebooted mid-run"
             try:
-                self.master.reconfigure(event.name)
+                with self._sdo_work():
+                    self.master.reconfigure(event.name)
                 say(f"node {event.name} reconfigured", k, t)
             except BootError as exc:
                 return f"node {event.name} rebooted and could not be reconfigured: {exc}"
         return None
+
+    def _sdo_work(self) -> contextlib.AbstractContextManager[None]:
+        """SDO answers need the notifier thread: give it back for the block."""
+        return self._pump.threaded() if self._pump is not None else contextlib.nullcontext()
 
     def _stop_code(self, cycle: ControlCycle) -> ExitCode:
         if cycle.first_trip is not None:
