@@ -15,10 +15,12 @@ what it has: the F/T sample then counts as stale, the axis feedback is the last 
 
 from __future__ import annotations
 
+import contextlib
+import socket
 import struct
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import canopen
@@ -33,6 +35,27 @@ AXIS_RPDO = struct.Struct("<Hi")  # controlword, IP record position (6 bytes)
 FT_PAIR = struct.Struct("<ii")  # two INT32 counts
 FT_STATUS = struct.Struct("<II")  # 0x6010 status, 0x6020 sample counter
 FT_PDOS = 4
+
+
+@contextlib.contextmanager
+def tcp_burst(bus: object) -> Iterator[None]:
+    """On a bus carried by a TCP socket (python-can-remote's websocket bridge), hold the
+    frames sent in the block back and send them as one segment at its end (TCP_CORK):
+    the cycle's set-points reach the other end in one read instead of seven. Frames,
+    order and content are unchanged; any other bus (SocketCAN, virtual) is left alone."""
+    sock = getattr(bus, "socket", None)
+    corkable = (isinstance(sock, socket.socket) and sock.type == socket.SOCK_STREAM
+                and sock.family in (socket.AF_INET, socket.AF_INET6)
+                and hasattr(socket, "TCP_CORK"))
+    if corkable:
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 1)
+    try:
+        yield
+    finally:
+        if corkable:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 0)
 
 
 @dataclass(frozen=True)
@@ -152,5 +175,6 @@ class CyclicIo:
 
     def send(self, controlwords: Sequence[int], positions: Sequence[int]) -> None:
         """One RPDO per axis: its controlword and IP position (counts), joint order."""
-        for cob, cw, pos in zip(self.rpdo_cob_ids, controlwords, positions, strict=True):
-            self.network.send_message(cob, AXIS_RPDO.pack(cw & 0xFFFF, pos))
+        with tcp_burst(self.network.bus):
+            for cob, cw, pos in zip(self.rpdo_cob_ids, controlwords, positions, strict=True):
+                self.network.send_message(cob, AXIS_RPDO.pack(cw & 0xFFFF, pos))

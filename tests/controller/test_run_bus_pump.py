@@ -1,9 +1,12 @@
-"""BusPump (controller/runtime/bus_pump.py): while pumping, the run loop's own thread reads
-the bus and every subscriber gets every frame, in bus order, with no notifier thread
-alive; `threaded()` and `stop()` give the notifier back (SDO answers need it)."""
+"""The cyclic phase's bus I/O. BusPump (controller/runtime/bus_pump.py): while pumping,
+the run loop's own thread reads the bus and every subscriber gets every frame, in bus
+order, with no notifier thread alive; `threaded()` and `stop()` give the notifier back
+(SDO answers need it). `tcp_burst` (pdo_io.py): a cycle's set-points in one TCP segment."""
 
 from __future__ import annotations
 
+import select
+import socket
 import threading
 import time
 import uuid
@@ -17,6 +20,7 @@ from hypothesis import strategies as st
 
 from controller.master.boot import NOTIFIER_CYCLE_S
 from controller.runtime.bus_pump import BusPump
+from controller.runtime.pdo_io import tcp_burst
 
 
 def _notifier_threads() -> list[threading.Thread]:
@@ -121,3 +125,43 @@ def test_wait_for_times_out_and_a_failing_subscriber_does_not_stop_the_others(
         assert pump.wait_for(lambda: got == [0x382], timeout=2.0)
     finally:
         pump.stop()
+
+
+class _TcpBus:
+    """Stands for python-can-remote's RemoteBus: a bus whose `socket` is a TCP socket."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.socket = sock
+
+
+def test_tcp_burst_sends_the_blocks_frames_as_one_segment() -> None:
+    server = socket.create_server(("127.0.0.1", 0))
+    client = socket.create_connection(server.getsockname())
+    client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as python-can-remote
+    peer, _ = server.accept()
+    try:
+        with tcp_burst(_TcpBus(client)):
+            for i in range(7):
+                client.sendall(bytes((i,)) * 12)
+            assert select.select([peer], [], [], 0.05)[0] == []  # held back in the block
+        assert select.select([peer], [], [], 2.0)[0] == [peer]
+        time.sleep(0.05)
+        data = peer.recv(4096)
+        assert data == b"".join(bytes((i,)) * 12 for i in range(7))
+        assert client.getsockopt(socket.IPPROTO_TCP, socket.TCP_CORK) == 0
+    finally:
+        for s in (client, peer, server):
+            s.close()
+
+
+def test_tcp_burst_leaves_other_buses_alone() -> None:
+    a, b = socket.socketpair()  # AF_UNIX: not a TCP socket
+    try:
+        with tcp_burst(_TcpBus(a)):
+            a.sendall(b"x")
+            assert b.recv(1) == b"x"  # not held
+        with tcp_burst(object()):  # no socket at all (virtual, a test double)
+            pass
+    finally:
+        a.close()
+        b.close()
