@@ -8,7 +8,8 @@ loop through its inbox: hub reader threads queue the frames they read, and ``cal
   its inbox until the next due timer, so it wakes for a frame or for a timer, never polls;
 * lockstep (``run_lockstep`` / ``start_lockstep``): bench time jumps from due time to due
   time; after every SYNC on the designated hub the loop waits until the expected responses
-  have been seen (or a wall-clock time-out, counted and logged) before going on;
+  have been seen (or a wall-clock time-out, counted and logged) before going on; given the
+  SYNC producer's timer it runs ahead to the next SYNC meanwhile (``run_lockstep``);
 * manual (``advance_to``, ``poll``, ``run_until``): the calling thread acts as the loop for
   the duration of the call; for unit tests of nodes.
 
