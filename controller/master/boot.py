@@ -206,7 +206,7 @@ class Master:
         self.config = config
         self.network = canopen.Network()
         # The notifier's read time-out bounds how long stopping it takes (the run loop
-        # reads the bus itself in the cyclic phase: runtime/bus_pump.py).
+        # reads the bus itself in the cyclic phase: master/bus_pump.py).
         self.network.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
         self._bus_kwargs = bus if bus is not None else self._config_bus(config)
         self.sdo_timeout = sdo_timeout

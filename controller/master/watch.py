@@ -31,15 +31,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import canopen
 
 from controller.config import ControllerConfig
 from controller.control.safety import EmcyRecord
-
-if TYPE_CHECKING:
-    from controller.runtime.bus_pump import BusPump
+from controller.master.bus_pump import BusPump, wait_until
 
 SYNC_COB_ID = 0x080
 EMCY_BASE = 0x080
@@ -92,7 +89,7 @@ class BusWatch:
         self._started: float | None = None
         self._start_cycle = 0
         self._subscriptions: list[tuple[int, Callable[[int, bytearray, float], None]]] = []
-        # While set (the cyclic phase), waits read the bus themselves (runtime/bus_pump.py).
+        # While set (the cyclic phase), waits read the bus themselves (master/bus_pump.py).
         self.pump: BusPump | None = None
 
     # -- life cycle --------------------------------------------------------------------------
@@ -141,13 +138,9 @@ class BusWatch:
 
     def wait_sync(self, after: int, timeout: float) -> int | None:
         """Block until the cycle count passes `after`; the new count, or None on time-out."""
-        if self.pump is not None:
-            passed = self.pump.wait_for(lambda: self._cycle > after, timeout)
-            return self.cycle if passed else None
-        with self._sync_seen:
-            if self._sync_seen.wait_for(lambda: self._cycle > after, timeout):
-                return self._cycle
-            return None
+        if wait_until(self.pump, self._sync_seen, lambda: self._cycle > after, timeout):
+            return self.cycle
+        return None
 
     def heartbeat_age(self) -> dict[int, float]:
         """Node id → control-time seconds since its last heartbeat (since start if none)."""

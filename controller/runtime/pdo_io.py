@@ -19,7 +19,6 @@ import contextlib
 import socket
 import struct
 import threading
-import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -27,8 +26,8 @@ import canopen
 
 from controller.config import AxisMapping, ControllerConfig
 from controller.master.boot import Master
+from controller.master.bus_pump import BusPump, wait_until
 from controller.master.watch import BusWatch
-from controller.runtime.bus_pump import BusPump
 
 AXIS_TPDO = struct.Struct("<HiB")  # statusword, position actual, mode display (7 bytes)
 AXIS_RPDO = struct.Struct("<Hi")  # controlword, IP record position (6 bytes)
@@ -137,16 +136,9 @@ class CyclicIo:
     def collect(self, cycle: int, timeout: float | None = None) -> CycleFrames:
         """The TPDOs of SYNC `cycle`, waiting up to `timeout` (default timeouts.pdo)."""
         wait = self.config.timeouts.pdo if timeout is None else timeout
-        if self.pump is not None:
-            self.pump.wait_for(lambda: self._complete(cycle) or self.watch.cycle > cycle, wait)
-            wait = 0.0
-        deadline = time.monotonic() + wait
-        with self._arrived:
-            while not self._complete(cycle):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or self.watch.cycle > cycle:
-                    break
-                self._arrived.wait(remaining)
+        wait_until(self.pump, self._arrived,
+                   lambda: self._complete(cycle) or self.watch.cycle > cycle, wait)
+        with self._lock:
             current = {cob: data for cob, (c, data) in self._frames.items() if c == cycle}
         return self._decode(cycle, current)
 

@@ -35,7 +35,7 @@ from typing import IO, Any, TextIO
 from controller.config import ControllerConfig
 from controller.control.ft_processing import FtCalibration
 from controller.master import BootError, BusWatch, Master, RebootEvent
-from controller.runtime.bus_pump import BusPump
+from controller.master.bus_pump import BusPump
 from controller.runtime.cycle import (
     ControlCycle,
     CycleInputs,

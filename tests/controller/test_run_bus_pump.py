@@ -1,4 +1,4 @@
-"""The cyclic phase's bus I/O. BusPump (controller/runtime/bus_pump.py): while pumping,
+"""The cyclic phase's bus I/O. BusPump (controller/master/bus_pump.py): while pumping,
 the run loop's own thread reads the bus and every subscriber gets every frame, in bus
 order, with no notifier thread alive; `threaded()` and `stop()` give the notifier back
 (SDO answers need it). `tcp_burst` (pdo_io.py): a cycle's set-points in one TCP segment."""
@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.master.boot import NOTIFIER_CYCLE_S
-from controller.runtime.bus_pump import BusPump
+from controller.master.bus_pump import BusPump
 from controller.runtime.pdo_io import tcp_burst
 
 

@@ -9,13 +9,15 @@ thread per cycle (0.1–0.3 ms each on a small virtual machine; docs/benchmarks.
 subscriber (BusWatch, CyclicIo, canopen's own) still gets every frame, in bus order.
 
 Where the loop does SDO work mid-run (a node reconfigured after a reboot), `threaded()`
-gives the notifier thread back for its duration.
+gives the notifier thread back for its duration. `wait_until` is the one wait both
+BusWatch and CyclicIo use: pumping when a pump is set, else on their condition.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -83,3 +85,14 @@ class BusPump:
                 except Exception:  # as canopen's listener does: a callback never stops I/O
                     log.exception("frame 0x%03X: a subscriber failed", msg.arbitration_id)
         return True
+
+
+def wait_until(pump: BusPump | None, arrived: threading.Condition, done: Callable[[], bool],
+               timeout: float) -> bool:
+    """Until `done()` or `timeout` s: reading the bus with `pump` (never under `arrived`,
+    whose lock the frame callbacks take), or else waiting for the notifier thread to
+    notify `arrived`."""
+    if pump is not None:
+        return pump.wait_for(done, timeout)
+    with arrived:
+        return arrived.wait_for(done, timeout)
