@@ -295,7 +295,7 @@ class _Log:
     def write(self, batch: list[tuple[Any, ...]]) -> None:
         from can import Message
 
-        from hil.canopen.busload import frame_bits
+        from hil.canopen.busload import frame_bits_of
 
         if self.error is not None or self.logger is None:
             return
@@ -318,7 +318,8 @@ class _Log:
             add_time(timestamp)
             # An error frame is logged like any frame; on the wire it takes at most
             # ERROR_FRAME_BITS (12 flag bits with superposition, 8 delimiter, 3 intermission).
-            add_bits(ERROR_FRAME_BITS if is_error_frame else frame_bits(msg))
+            add_bits(ERROR_FRAME_BITS if is_error_frame else frame_bits_of(
+                arbitration_id, is_extended_id, is_remote_frame, is_fd, False, dlc, data))
 
     def stop(self) -> BaseException | None:
         if self.logger is None:

@@ -35,6 +35,7 @@ __all__ = [
     "BusLoadMeter",
     "crc15",
     "frame_bits",
+    "frame_bits_of",
     "max_frame_bits",
     "max_frames_per_second",
     "nominal_frame_bits",
@@ -133,24 +134,32 @@ def _stuff_count(value: int, nbits: int) -> int:
     return stuffed
 
 
-def _frame_fields(msg: can.Message) -> tuple[int, int, int, bytes]:
-    """(header value, header bit count, DLC, payload) of a classic frame; checks it."""
-    if msg.is_fd:
+def frame_bits(msg: can.Message) -> int:
+    """Exact bits of `msg` on the wire, stuff bits and intermission included."""
+    return frame_bits_of(msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame,
+                         msg.is_fd, msg.is_error_frame, msg.dlc, bytes(msg.data))
+
+
+# SYNC, heartbeats and most PDO contents repeat frame after frame: a bounded cache turns
+# them into one lookup (the C-level lru_cache, ~0.3 µs); a fresh frame costs ~10 µs. A
+# refused frame raises every time (exceptions are not cached).
+@functools.lru_cache(maxsize=4096)
+def frame_bits_of(arbitration_id: int, is_extended_id: bool, is_remote_frame: bool,
+                  is_fd: bool, is_error_frame: bool, dlc: int, data: bytes) -> int:
+    """`frame_bits` from the frame's fields (the bus-log writer has them as a tuple)."""
+    if is_fd:
         raise ValueError("frame_bits counts classic CAN frames only, not CAN FD")
-    if msg.is_error_frame:
+    if is_error_frame:
         raise ValueError("error frames have no defined bit count")
-    dlc = msg.dlc
     if not 0 <= dlc <= 15:
         raise ValueError(f"DLC {dlc} out of range 0..15")
-    if msg.is_remote_frame:
-        payload = b""
-    else:
-        payload = bytes(msg.data)
-        if len(payload) != min(dlc, 8):
-            raise ValueError(f"DLC {dlc} does not match {len(payload)} data bytes")
-    rtr = 1 if msg.is_remote_frame else 0
-    can_id = msg.arbitration_id
-    if msg.is_extended_id:
+    if is_remote_frame:
+        data = b""
+    elif len(data) != min(dlc, 8):
+        raise ValueError(f"DLC {dlc} does not match {len(data)} data bytes")
+    rtr = 1 if is_remote_frame else 0
+    can_id = arbitration_id
+    if is_extended_id:
         if not 0 <= can_id < (1 << 29):
             raise ValueError(f"29-bit identifier out of range: 0x{can_id:X}")
         # SOF=0 | base ID 11 | SRR=1 | IDE=1 | extension 18 | RTR | r1=0 | r0=0 | DLC 4
@@ -158,23 +167,14 @@ def _frame_fields(msg: can.Message) -> tuple[int, int, int, bytes]:
             ((can_id >> 18) << 27) | (1 << 26) | (1 << 25) | ((can_id & 0x3FFFF) << 7)
             | (rtr << 6) | dlc
         )
-        return header, HEADER_BITS_EXT, dlc, payload
+        return _bits_of(header, HEADER_BITS_EXT, data)
     if not 0 <= can_id < (1 << 11):
         raise ValueError(f"11-bit identifier out of range: 0x{can_id:X}")
     # SOF=0 | ID 11 | RTR | IDE=0 | r0=0 | DLC 4
     header = (can_id << 7) | (rtr << 6) | dlc
-    return header, HEADER_BITS_STD, dlc, payload
+    return _bits_of(header, HEADER_BITS_STD, data)
 
 
-def frame_bits(msg: can.Message) -> int:
-    """Exact bits of `msg` on the wire, stuff bits and intermission included."""
-    header, header_bits, _dlc, payload = _frame_fields(msg)
-    return _bits_of(header, header_bits, payload)
-
-
-# SYNC, heartbeats and most PDO contents repeat frame after frame: a bounded cache turns
-# them into one lookup (the C-level lru_cache); a fresh frame costs ~10 µs.
-@functools.lru_cache(maxsize=4096)
 def _bits_of(header: int, header_bits: int, payload: bytes) -> int:
     nbytes = len(payload)
     body_bits = header_bits + 8 * nbytes

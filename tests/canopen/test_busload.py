@@ -13,6 +13,7 @@ from hil.canopen.busload import (
     BusLoadMeter,
     crc15,
     frame_bits,
+    frame_bits_of,
     max_frame_bits,
     max_frames_per_second,
     nominal_frame_bits,
@@ -219,8 +220,18 @@ def test_dlc_is_part_of_the_crc_and_stuffing() -> None:
     ],
 )
 def test_refused_frames(msg: can.Message) -> None:
-    with pytest.raises(ValueError):
-        frame_bits(msg)
+    for _ in range(2):  # the cache never turns a refusal into a count
+        with pytest.raises(ValueError):
+            frame_bits(msg)
+
+
+@given(frames)
+def test_fields_form_equals_reference_twice(msg: can.Message) -> None:
+    """The writer's form (fields, cached) counts what the message form counts, also on a
+    cache hit."""
+    fields = (msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.is_fd,
+              msg.is_error_frame, msg.dlc, bytes(msg.data))
+    assert frame_bits_of(*fields) == frame_bits_of(*fields) == ref_frame_bits(msg)
 
 
 # -- BusLoadMeter ----------------------------------------------------------------------------
