@@ -14,7 +14,10 @@ bridge's channel with `LoopbackBridge.open_attached_bus()`, a client connection 
 - hands the frames it sends to the hub as one loop-inbox item per socket read, writes
   them to the other clients, and sends them on the in-process virtual channel for any
   other user of ``local_config()`` (whose own frames the attached bus relays to the
-  clients when the hub's reader reads them).
+  clients when the hub's reader reads them). Its handler thread sleeps in poll(2) and
+  reads without blocking; the lockstep loop, while it waits for the controller's answer,
+  reads the socket itself (`AttachedBus.poll`), so the answer needs no thread to wake
+  (one reader at a time, under a lock: the bytes stay in order).
 
 The wire protocol stays python-can-remote 0.3.0's (``can.binary+json.v1`` or
 ``can.json.v1``, RFC 6455 framing), so clients are unchanged: ``-i remote -c ws://…``.
@@ -29,6 +32,7 @@ import contextlib
 import json
 import logging
 import queue
+import select
 import socket
 import struct
 import threading
@@ -178,6 +182,9 @@ class DirectClient:
         self._in_flight = False  # the writer thread is sending part of the backlog
         self._closed = False
         self.writer: threading.Thread | None = None
+        self._read_lock = threading.Lock()  # one reader at a time: bytes stay in order
+        self._frames_in = FrameReader()
+        self._rbuf = bytearray(65536)
 
     # -- writing (any thread) --------------------------------------------------------------
 
@@ -226,37 +233,64 @@ class DirectClient:
                 with self._lock:
                     self._in_flight = False
 
-    # -- reading (the connection's handler thread) -----------------------------------------
+    # -- reading (the connection's handler thread, or the loop thread's poll) ------------
 
     def serve(self) -> None:
-        """Read until the client closes: answer its bus request, pass its frames on."""
-        reader = FrameReader()
-        buf = bytearray(65536)
-        view = memoryview(buf)
+        """Read until the client closes: answer its bus request, pass its frames on. The
+        thread sleeps in poll(2) and reads without blocking, so `poll_read` (the lockstep
+        loop, while it waits for an answer) can take the bytes first, without waking it."""
+        poller = select.poll()
+        poller.register(self.sock, select.POLLIN | select.POLLPRI)
         try:
             while not self._closed:
                 try:
-                    n = self.sock.recv_into(buf)
+                    poller.poll()
                 except OSError:
                     return
-                if n == 0:
-                    return
-                frames: list[can.Message] = []
-                try:
-                    for opcode, payload in reader.feed(view[:n]):
-                        if self._handle(opcode, payload, frames):
-                            return
-                except ProtocolError as exc:
-                    log.info("bridge client %s: %s", self.name, exc)
-                    self.close(1002, str(exc))
-                    return
-                finally:
-                    if frames:
-                        self.fanout.from_client(self, frames)
+                with self._read_lock:
+                    if not self._read_available():
+                        return
         finally:
             with self._lock:
                 self._closed = True
                 self._pending.notify_all()
+
+    def poll_read(self) -> None:
+        """What the client has sent so far, read and passed on by the calling thread;
+        returns at once if nothing came or the handler thread is reading. A session that
+        ends here (EOF, close, protocol error) is ended by the handler thread, which the
+        same condition wakes."""
+        if self._closed or not self._read_lock.acquire(blocking=False):
+            return
+        try:
+            self._read_available()
+        finally:
+            self._read_lock.release()
+
+    def _read_available(self) -> bool:
+        """One non-blocking read (under `_read_lock`, so bytes are handled in order);
+        False once the session is over."""
+        try:
+            n = self.sock.recv_into(self._rbuf, 0, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return True  # the other reader took it
+        except OSError:
+            return False
+        if n == 0:
+            return False
+        frames: list[can.Message] = []
+        try:
+            for opcode, payload in self._frames_in.feed(memoryview(self._rbuf)[:n]):
+                if self._handle(opcode, payload, frames):
+                    return False
+        except ProtocolError as exc:
+            log.info("bridge client %s: %s", self.name, exc)
+            self.close(1002, str(exc))
+            return False
+        finally:
+            if frames:
+                self.fanout.from_client(self, frames)
+        return True
 
     def _handle(self, opcode: int, payload: bytes, frames: list[can.Message]) -> bool:
         """One message; True when the session is over."""
@@ -353,6 +387,11 @@ class DirectFanout:
                 encoded[client.binary] = data
             client.write(data)
 
+    def poll_clients(self) -> None:
+        """`DirectClient.poll_read` of every client, in the calling thread."""
+        for client in self._clients:
+            client.poll_read()
+
     def from_client(self, client: DirectClient, msgs: list[can.Message]) -> None:
         self.to_clients(msgs, exclude=client)
         bus = self.bus
@@ -416,6 +455,11 @@ class AttachedBus(can.BusABC):
         if self._outbox:
             msgs, self._outbox = self._outbox, []
             self._fanout.to_clients(msgs)
+
+    def poll(self) -> None:
+        """Read what the clients have sent so far in the calling thread (the owner's loop,
+        while it waits for them): their frames reach the sink without a thread hop."""
+        self._fanout.poll_clients()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         with contextlib.suppress(queue.Empty):

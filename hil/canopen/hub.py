@@ -9,6 +9,11 @@ Ordering rule: the hub keeps one FIFO of frames to dispatch. A handler that send
 frame is being dispatched appends to that FIFO; its frame is dispatched (taps, subscribers,
 ``bus.send``) once the current frame has reached everybody. So every observer (tap, node,
 external bus) sees the frames of one hub in the same order.
+
+On the bridge's attached bus (bridge_direct.py) the loop thread's frames are held and
+written when the loop waits, one write per step; a SYNC is written at once, with what the
+other nodes sent while it was dispatched, so the controller reads them while the SYNC's
+producer still works on its own frames.
 """
 
 from __future__ import annotations
@@ -120,6 +125,7 @@ class FrameHub:
         if self._attached is not None:
             self._attached.set_sink(self._post_from_bus)
             loop.add_idle_hook(self._attached.flush)
+            loop.add_poll_hook(self._attached.poll)
         if reader:
             self.start_reader()
 
@@ -203,6 +209,8 @@ class FrameHub:
         pending.append((msg, sender, direction))
         if self._dispatching:
             return  # re-entrant send: delivered after the frame being dispatched
+        flush_after = (self._attached is not None and msg.arbitration_id == self.sync_cob_id
+                       and not msg.is_extended_id and self.loop.is_loop_thread())
         self._dispatching = True
         try:
             while pending:
@@ -210,6 +218,11 @@ class FrameHub:
                 self._deliver(msg, sender, direction)
         finally:
             self._dispatching = False
+        if flush_after and not self.loop.inbox.holding:
+            # A SYNC and what the other nodes answered while it was dispatched go to the
+            # clients now, so the controller reads them while the SYNC's producer (the
+            # sending node) still works on its own answer, which follows at the flush.
+            self._attached.flush()
 
     def _deliver(self, msg: can.Message, sender: str | None, direction: Direction) -> None:
         key = msg.arbitration_id
@@ -296,6 +309,7 @@ class FrameHub:
         if self._attached is not None:
             self._attached.set_sink(None)
             self.loop.remove_idle_hook(self._attached.flush)
+            self.loop.remove_poll_hook(self._attached.poll)
             self._attached.flush()
         self._stop.set()
         reader, self._reader = self._reader, None

@@ -199,6 +199,7 @@ class EmulationLoop:
         self.inbox = Inbox()
         self.inbox.on_hook_error = self.report_error
         self._inbox_items = self.inbox.queue  # deque: cheap emptiness check on the hot path
+        self._poll_hooks: tuple[Callable[[], None], ...] = ()
         self.hubs: dict[str, FrameHub] = {}
         self._owned_buses: list[can.BusABC] = []
         self.errors: list[LoopError] = []
@@ -236,6 +237,17 @@ class EmulationLoop:
     def remove_idle_hook(self, hook: Callable[[], None]) -> None:
         """Remove a hook added with :meth:`add_idle_hook` (idempotent)."""
         self.inbox.before_wait = tuple(h for h in self.inbox.before_wait if h != hook)
+
+    def add_poll_hook(self, hook: Callable[[], None]) -> None:
+        """Call `hook()` in the loop thread while the lockstep polls for an answer
+        (`_await_responses`), instead of only yielding: an attached bridge bus reads its
+        clients' sockets there, so an answer needs no other thread to wake. A hook must
+        return at once when there is nothing to read."""
+        self._poll_hooks = (*self._poll_hooks, hook)
+
+    def remove_poll_hook(self, hook: Callable[[], None]) -> None:
+        """Remove a hook added with :meth:`add_poll_hook` (idempotent)."""
+        self._poll_hooks = tuple(h for h in self._poll_hooks if h != hook)
 
     # -- errors --------------------------------------------------------------------------
 
@@ -679,7 +691,13 @@ class EmulationLoop:
         poll_until = now() + LOCKSTEP_POLL_S if sent is not None else 0.0
         while not tracker.done:
             if not items and now() < poll_until and not self._stopping:
-                time.sleep(0)  # lets the bridge's reader thread post the answer
+                for hook in self._poll_hooks:  # reads the answer in this thread, if it came
+                    try:
+                        hook()
+                    except Exception as exc:
+                        self.report_error(f"poll hook {hook!r}", exc)
+                if not items:
+                    time.sleep(0)  # lets a reader thread post the answer
                 continue
             if self._stopping:
                 return

@@ -249,6 +249,61 @@ def test_hub_gets_client_frames_in_its_loop_and_batches_its_own() -> None:
             loop.close()
 
 
+def test_poll_reads_client_frames_in_the_calling_thread_in_order(attached) -> None:
+    """`poll()` (the lockstep loop while it waits) and the handler thread both read the
+    client's socket: every frame reaches the sink once, in order, and the poller does read
+    (it needs no thread to wake)."""
+    bridge, owner = attached
+    got: list[tuple[int, int]] = []
+    owner.set_sink(lambda msgs: got.extend((threading.get_ident(), int.from_bytes(
+        m.data, "little")) for m in msgs))
+    client = bridge.open_remote_bus()
+    me = threading.get_ident()
+    try:
+        assert wait_until(lambda: bridge.client_count == 1)
+        sent = 0
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and (sent < 2000 or all(t != me for t, _ in got)):
+            for _ in range(7):  # a cycle's burst
+                client.send(std(0x201, sent.to_bytes(4, "little")))
+                sent += 1
+            until = time.monotonic() + 0.002
+            while time.monotonic() < until:
+                owner.poll()
+        assert wait_until(lambda: len(got) >= sent)
+        assert [v for _, v in got] == list(range(sent))
+        assert any(t == me for t, _ in got), "poll() never read a frame"
+    finally:
+        close_bus(client)
+
+
+def test_a_sync_and_its_answers_go_out_before_the_producer_answers() -> None:
+    """In the loop thread, the hub writes a SYNC and what the other nodes sent while it was
+    dispatched at once; the producer's own answer waits for the step's flush."""
+    with LoopbackBridge() as bridge:
+        loop = EmulationLoop()
+        hub = loop.add_hub("host", bridge.open_attached_bus(), own_bus=True)
+        client = bridge.open_remote_bus()
+        hub.subscribe(0x080, lambda m: hub.send(std(0x182, b"\x02"), "b"), owner="b")
+        try:
+            assert wait_until(lambda: bridge.client_count == 1)
+            loop._enter()
+            try:
+                hub.send(std(0x181, b"\x00"), "a")  # held: no SYNC in it
+                hub.send(std(0x080), "a")
+                got = recv_n(client, 3, timeout=5)
+                assert [m.arbitration_id for m in got] == [0x181, 0x080, 0x182]
+                hub.send(std(0x181, b"\x01"), "a")  # the producer's own answer
+                assert client.recv(0.3) is None
+                loop.hold(0.05)  # waits on the inbox: the step's flush
+            finally:
+                loop._leave()
+            assert [m.data[0] for m in recv_n(client, 1, timeout=5)] == [1]
+        finally:
+            close_bus(client)
+            loop.close()
+
+
 # -- shutdown ---------------------------------------------------------------------------------
 
 
