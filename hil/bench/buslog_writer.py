@@ -58,6 +58,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 
+from hil.bench.blf_fast import FastBlf
+
 __all__ = ["FIELDS", "BusLogError", "WriterProcess", "acquire", "release"]
 
 FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame",
@@ -291,6 +293,7 @@ class _Log:
             self.logger = can.Logger(path)
         except Exception as exc:  # reported at close; the frames are dropped
             self.error = BusLogError(f"cannot write the bus log {path}: {exc}")
+        self._fast = FastBlf.of(self.logger)  # .blf: one struct pack a frame (blf_fast.py)
 
     def write(self, batch: list[tuple[Any, ...]]) -> None:
         from can import Message
@@ -301,16 +304,22 @@ class _Log:
             return
         write, add_time, add_bits = (self.logger.on_message_received, self.times.append,
                                      self.bits.append)
+        fast = self._fast.add if self._fast is not None else None
         for (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
              is_rx, channel, dlc, data, is_fd, bitrate_switch,
              error_state_indicator) in batch:
-            msg = Message(timestamp=timestamp, arbitration_id=arbitration_id,
-                          is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
-                          is_error_frame=is_error_frame, channel=channel, dlc=dlc,
-                          data=data, is_fd=is_fd, is_rx=is_rx, bitrate_switch=bitrate_switch,
-                          error_state_indicator=error_state_indicator)
             try:
-                write(msg)
+                if fast is not None and channel is None and not (is_error_frame or is_fd):
+                    fast(timestamp, arbitration_id, is_extended_id, is_remote_frame, is_rx,
+                         dlc, data)
+                else:
+                    write(Message(timestamp=timestamp, arbitration_id=arbitration_id,
+                                  is_extended_id=is_extended_id,
+                                  is_remote_frame=is_remote_frame,
+                                  is_error_frame=is_error_frame, channel=channel, dlc=dlc,
+                                  data=data, is_fd=is_fd, is_rx=is_rx,
+                                  bitrate_switch=bitrate_switch,
+                                  error_state_indicator=error_state_indicator))
             except Exception as exc:  # a full disk: keep the first error, stop writing
                 self.error = exc
                 return
@@ -318,8 +327,15 @@ class _Log:
             add_time(timestamp)
             # An error frame is logged like any frame; on the wire it takes at most
             # ERROR_FRAME_BITS (12 flag bits with superposition, 8 delimiter, 3 intermission).
-            add_bits(ERROR_FRAME_BITS if is_error_frame else frame_bits_of(
-                arbitration_id, is_extended_id, is_remote_frame, is_fd, False, dlc, data))
+            # A CAN FD frame (none of the emulated devices sends one) is logged and counts no
+            # bits: busload.py has no FD bit timing.
+            if is_error_frame:
+                add_bits(ERROR_FRAME_BITS)
+            elif is_fd:
+                add_bits(0)
+            else:
+                add_bits(frame_bits_of(arbitration_id, is_extended_id, is_remote_frame, False,
+                                       False, dlc, data))
 
     def stop(self) -> BaseException | None:
         if self.logger is None:
