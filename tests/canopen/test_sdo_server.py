@@ -990,7 +990,9 @@ def test_fuzz_requests_never_raise_and_responses_are_valid(
             next_seq += 1
         if responses and responses[0][0] in (0xA4, 0xA2):
             next_seq = 1
-        segmented_up = (state, action[0]) in (
+        # as the server decodes them (CiA 301: ccs 5, cs in bits 0-1; the unused bits 2-4
+        # are not checked): start and acknowledge of a block upload
+        segmented_up = (state, action[0] & 0xE3) in (
             ("BLK_UP_START", 0xA3),
             ("BLK_UP_ACK", 0xA2),
         ) and responses
