@@ -122,9 +122,13 @@ class FrameHub:
         # without the reader thread, and what the loop thread sends is written to the
         # clients when the loop waits — one write per client per step.
         self._attached = bus if isinstance(bus, AttachedBus) else None
+        # Client frames that arrive after a SYNC went out early (_emit) and before the
+        # step is over answer that SYNC: they wait here until the step's end (_end_step).
+        self._answer_lock = threading.Lock()
+        self._early_answers: list[list[can.Message]] | None = None
         if self._attached is not None:
             self._attached.set_sink(self._post_from_bus)
-            loop.add_idle_hook(self._attached.flush)
+            loop.add_idle_hook(self._end_step)
             loop.add_poll_hook(self._attached.poll)
         if reader:
             self.start_reader()
@@ -222,6 +226,11 @@ class FrameHub:
             # A SYNC and what the other nodes answered while it was dispatched go to the
             # clients now, so the controller reads them while the SYNC's producer (the
             # sending node) still works on its own answer, which follows at the flush.
+            # What the clients answer meanwhile is queued when the step is over, as if the
+            # SYNC had gone out then (the same inbox order whatever the wall-clock timing).
+            with self._answer_lock:
+                if self._early_answers is None:
+                    self._early_answers = []
             self._attached.flush()
 
     def _deliver(self, msg: can.Message, sender: str | None, direction: Direction) -> None:
@@ -297,7 +306,21 @@ class FrameHub:
     def _post_from_bus(self, msgs: list[can.Message]) -> None:
         """Frames the bus pushes itself (an attached bridge bus, any thread): one inbox
         item per batch, so a client's burst costs the loop one wake-up."""
+        with self._answer_lock:
+            if self._early_answers is not None:
+                self._early_answers.append(msgs)
+                return
         self.loop.inbox.put((self._receive_all, msgs))
+
+    def _end_step(self) -> None:
+        """Idle hook of an attached hub: write the step's held frames, then queue what the
+        clients sent since a SYNC of this step went out early."""
+        assert self._attached is not None
+        self._attached.flush()
+        with self._answer_lock:
+            early, self._early_answers = self._early_answers, None
+        for msgs in early or ():
+            self.loop.inbox.put((self._receive_all, msgs))
 
     def _receive_all(self, msgs: list[can.Message]) -> None:
         for msg in msgs:
@@ -308,9 +331,9 @@ class FrameHub:
         self._closed = True
         if self._attached is not None:
             self._attached.set_sink(None)
-            self.loop.remove_idle_hook(self._attached.flush)
+            self.loop.remove_idle_hook(self._end_step)
             self.loop.remove_poll_hook(self._attached.poll)
-            self._attached.flush()
+            self._end_step()
         self._stop.set()
         reader, self._reader = self._reader, None
         if reader is not None and reader is not threading.current_thread():

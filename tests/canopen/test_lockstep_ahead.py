@@ -154,3 +154,44 @@ def test_without_next_sync_the_answer_is_delivered_at_its_syncs_time() -> None:
             loop.close()
     assert result.timeouts == 0
     assert answers == [k * PERIOD_US for k in range(1, 5)]
+
+
+def test_an_answer_to_an_early_sync_waits_for_the_end_of_the_step() -> None:
+    """The hub writes a SYNC as soon as it is dispatched; the producer still works on its
+    own frame (here 30 ms of wall clock). The client answers the SYNC at once, so its answer
+    reaches the bench during the step: it is still delivered at the next SYNC's time, as
+    if the SYNC had gone out at the step's end (lockstep stays deterministic)."""
+    with LoopbackBridge() as bridge:
+        loop = EmulationLoop()
+        hub = loop.add_hub("host", bridge.open_attached_bus(), own_bus=True)
+        client = bridge.open_remote_bus()
+
+        def produce() -> None:
+            hub.send(std(SYNC), "producer")
+            time.sleep(0.03)
+            hub.send(std(TPDO, b"\x01"), "producer")
+
+        sync = loop.clock.call_every(PERIOD_US, produce, name="sync")
+        answers: list[int] = []
+        hub.subscribe(ANSWER, lambda m: answers.append(loop.clock.now_us))
+        stop = threading.Event()
+
+        def answer_every_sync() -> None:
+            while not stop.is_set():
+                msg = client.recv(0.05)
+                if msg is not None and msg.arbitration_id == SYNC:
+                    client.send(std(ANSWER))
+
+        thread = threading.Thread(target=answer_every_sync, name="test-client")
+        try:
+            assert wait_until(lambda: bridge.client_count == 1)
+            thread.start()
+            result = loop.run_lockstep(hub, ExpectedResponses({TPDO, ANSWER}), cycles=5,
+                                       timeout_s=2.0, next_sync=lambda: sync)
+        finally:
+            stop.set()
+            thread.join()
+            close_bus(client)
+            loop.close()
+    assert result.timeouts == 0 and loop.errors == []
+    assert answers == [(k + 1) * PERIOD_US for k in range(1, 6)]
