@@ -6,8 +6,10 @@
    control phase, its wall s, the real-time factor (bench s / control-phase wall s, what the
    record says), lockstep time-outs, the run's verdict; per control cycle the wall time and
    the CPU time of the bench process and of the controller process (``process_time`` and
-   ``RUSAGE_CHILDREN`` around the run, so boot included). Target ≥ 20× real time. Baseline:
-   the same arm idle, no controller (bench/arm.py's ``speed_run``).
+   ``RUSAGE_CHILDREN`` around the run, so boot included). Target ≥ 20× real time, judged on
+   the median of ``LOCKSTEP_RUNS`` runs (its row is that run's; every factor is printed):
+   one run's factor moves ±15 % from run to run on a shared 2-vCPU machine. Baseline: the
+   same arm idle, no controller (bench/arm.py's ``speed_run``).
 2. Wall time of ``hil accept``: the default acceptance suite as users run it (``python -m
    hil.cli accept -o DIR`` in a subprocess), its total wall s, runs, suite verdict and wall
    s per run. Baseline: the runs' bench s summed (what real time would take). Issue #6 gives
@@ -60,6 +62,7 @@ QUICK_LOCKSTEP_S = 20.0  # s of bench time of the --quick Fig. 8 run
 REALTIME_S = 30.0  # s of bench time of the real-time run
 QUICK_REALTIME_S = 20.0
 BASELINE_CYCLES = 400  # idle-arm lockstep cycles (after bench/arm.py's warm-up)
+LOCKSTEP_RUNS = 3  # Fig. 8 lockstep runs; the row is the median one's
 QUICK_ACCEPT_PATTERN = "fault_"
 SYNC_COB_ID = 0x080
 NMT_COB_ID = 0x000
@@ -158,9 +161,17 @@ def _rate(factor: float) -> str:
     return f"{factor:,.1f}× real time"
 
 
+def median_run(runs: Sequence[tuple[RunRecord, CpuSplit]]) -> tuple[RunRecord, CpuSplit]:
+    """The run with the median real-time factor; one without a factor counts as slowest."""
+    ranked = sorted(runs, key=lambda run: run[0].timing.realtime_factor or 0.0)
+    return ranked[(len(ranked) - 1) // 2]
+
+
 def lockstep_rows(record: RunRecord, period_s: float, baseline: arm_bench.SpeedRun | None,
-                  cpu: CpuSplit | None = None) -> list[Row]:
-    """Rows of benchmark 1 from the Fig. 8 record and the idle-arm baseline."""
+                  cpu: CpuSplit | None = None,
+                  all_runs: Sequence[RunRecord] = ()) -> list[Row]:
+    """Rows of benchmark 1 from the Fig. 8 record (the median of `all_runs`, if given) and
+    the idle-arm baseline."""
     t = record.timing
     factor = t.realtime_factor
     base = ""
@@ -169,16 +180,23 @@ def lockstep_rows(record: RunRecord, period_s: float, baseline: arm_bench.SpeedR
                 f"{baseline.cycles_per_s:,.0f} cycles/s = "
                 f"{_rate(baseline.cycles_per_s * period_s)} ({baseline.cycles:,} cycles, "
                 f"{baseline.timeouts} time-outs)")
-    ran = record.verdict in ("PASS", "FAIL") and factor is not None and t.bench_s
+    runs = list(all_runs) or [record]
+    ran = all(r.verdict in ("PASS", "FAIL") and r.timing.realtime_factor is not None
+              and r.timing.bench_s for r in runs)
     if factor is not None and t.bench_s:
         control_wall = t.bench_s / factor
         other = (t.wall_s or 0.0) - control_wall
         figure = (f"{_rate(factor)}: {t.bench_s:.1f} bench s in {control_wall:.1f} s wall; "
                   f"{t.lockstep_timeouts} time-outs; run {record.verdict}; "
                   f"{other:.1f} s wall outside the control phase")
+        if len(runs) > 1:
+            each = ", ".join(f"{r.timing.realtime_factor:.1f}×"
+                             if r.timing.realtime_factor is not None else r.verdict
+                             for r in runs)
+            figure = f"median of {len(runs)} runs ({each}): {figure}"
     else:
         figure = f"no control phase (run {record.verdict})"
-    ok = bool(ran) and factor is not None and factor >= TARGET_REALTIME_FACTOR
+    ok = ran and factor is not None and factor >= TARGET_REALTIME_FACTOR
     rows = [Row(f"lockstep, {record.name} with the controller over the bridge", figure, base,
                 f"≥ {TARGET_REALTIME_FACTOR:g}× real time", ok)]
     if factor is not None and t.bench_s:
@@ -387,12 +405,16 @@ def _measure(args: argparse.Namespace, root: Path) -> int:
     period_us = topology.sync_period_us
     period_s = period_us / 1e6
 
-    _say(f"1. {SCENARIO} in lockstep with the controller ...")
-    record, cpu = fig8_lockstep(scenario, root / "fig8_lockstep")
-    _say(f"   {record.verdict}, real-time factor {record.timing.realtime_factor}; "
-         f"idle-arm baseline ...")
+    _say(f"1. {SCENARIO} in lockstep with the controller, {LOCKSTEP_RUNS} runs ...")
+    runs = []
+    for k in range(1, LOCKSTEP_RUNS + 1):
+        runs.append(fig8_lockstep(scenario, root / f"fig8_lockstep_{k}"))
+        done = runs[-1][0]
+        _say(f"   run {k}: {done.verdict}, real-time factor {done.timing.realtime_factor}")
+    record, cpu = median_run(runs)
+    _say("   idle-arm baseline ...")
     baseline = idle_lockstep(topology, BASELINE_CYCLES)
-    rows = lockstep_rows(record, period_s, baseline, cpu)
+    rows = lockstep_rows(record, period_s, baseline, cpu, [r for r, _ in runs])
 
     accept: AcceptRun | None = None
     if not args.skip_accept:

@@ -86,3 +86,23 @@ def test_realtime_row_judges_the_control_phase() -> None:
     text = docking.format_table([row])
     assert text.splitlines()[0].split() == ["measurement", "result", "verdict", "target"]
     assert "PASS" in text and "baseline: idle arm, no controller, 100 SYNCs" in text
+
+
+def test_the_row_is_the_median_run_and_names_every_run() -> None:
+    cpu = docking.CpuSplit(bench_s=10.0, controller_s=8.0)
+    runs = [(_record(f), cpu) for f in (24.0, 18.0, 21.0)]
+    record, _ = docking.median_run(runs)
+    assert record.timing.realtime_factor == 21.0
+    rows = docking.lockstep_rows(record, PERIOD_S, _baseline(), cpu, [r for r, _ in runs])
+    assert rows[0].verdict is True
+    assert rows[0].figure.startswith("median of 3 runs (24.0×, 18.0×, 21.0×): 21.0× real time")
+
+
+def test_a_run_that_errored_fails_the_row_and_counts_as_slowest() -> None:
+    cpu = docking.CpuSplit(bench_s=10.0, controller_s=8.0)
+    runs = [(_record(24.0), cpu), (_record(None, "ERROR"), cpu), (_record(26.0), cpu)]
+    record, _ = docking.median_run(runs)
+    assert record.timing.realtime_factor == 24.0
+    rows = docking.lockstep_rows(record, PERIOD_S, None, cpu, [r for r, _ in runs])
+    assert rows[0].verdict is False  # 24× is above the target, but one run did not run
+    assert "ERROR" in rows[0].figure
