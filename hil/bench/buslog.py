@@ -72,6 +72,11 @@ class BusLog:
         self._thread.start()
         _open_logs.add(self)
 
+    @property
+    def writer_pid(self) -> int:
+        """The writer process's pid (shared by the bench's logs)."""
+        return self._writer.pid
+
     def attach(self, hub: FrameHub) -> None:
         self._hub = hub
         hub.add_tap(self._tap)

@@ -41,6 +41,7 @@ import numpy as np
 from hil.assembly import EmulatedArm, build_emulated_arm
 from hil.bench.buslog import BusLog
 from hil.bench.controller_process import ControllerProcess, default_argv
+from hil.bench.placement import CpuPlacement
 from hil.canopen.busconfig import BusConfig
 from hil.canopen.faults import FaultInjector, FaultRule
 from hil.canopen.hub import Direction
@@ -414,9 +415,16 @@ class Bench:
             # Only the controller's set-points: the devices' TPDOs go out within the SYNC
             # step itself, and a frame the bench drops on purpose would never come.
             expected = ExpectedResponses(self._rpdo_ids & frozenset(self._cob_ids()))
-            result = arm.run_lockstep(expected=expected, until=self._should_stop,
-                                      timeout_s=LOCKSTEP_TIMEOUT_S,
-                                      before_sync=self._before_host_sync)
+            placement = CpuPlacement.claim()  # hil/bench/placement.py: why, and when not
+            try:
+                if placement is not None:
+                    placement.pin(self._helper_pids())
+                result = arm.run_lockstep(expected=expected, until=self._should_stop,
+                                          timeout_s=LOCKSTEP_TIMEOUT_S,
+                                          before_sync=self._before_host_sync)
+            finally:
+                if placement is not None:
+                    placement.release()
             self.result.lockstep_timeouts = result.timeouts
             self._should_stop()  # records why, when the watcher stopped the loop
         self.result.control_wall_s = time.perf_counter() - t0 - self._frozen_wall_s
@@ -427,6 +435,14 @@ class Bench:
             arm.loop.call(lambda: None)
         else:
             arm.loop.poll(0.0)
+
+    def _helper_pids(self) -> list[int]:
+        """The controller's and the bus-log writer's processes."""
+        pids = {log.writer_pid for log in self._logs}
+        process = self.controller.process if self.controller is not None else None
+        if process is not None:
+            pids.add(process.pid)
+        return sorted(pids)
 
     def _after_exit(self) -> None:
         """Go on for `after_exit_s` without the controller: what the arm does on its own

@@ -4,6 +4,7 @@ controller that dies, and on Ctrl-C; the record and the bus logs are written eve
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -16,6 +17,7 @@ from pathlib import Path
 import can
 import pytest
 
+from hil.bench.placement import CpuPlacement
 from hil.bench.session import run_scenario
 from hil.scenario import Scenario, load_record, load_scenario
 from tests.processes import live_children
@@ -53,11 +55,25 @@ def _assert_nothing_left(threads_before: set[threading.Thread], run_dir: Path,
         assert count > 0 or not frames
 
 
-def test_success_leaves_nothing_behind(tmp_path: Path) -> None:
+def test_success_leaves_nothing_behind(tmp_path: Path, monkeypatch) -> None:
     before = set(threading.enumerate())
+    cpus = os.sched_getaffinity(0)
+    pinned: list[list[int]] = []
+    original_pin = CpuPlacement.pin
+
+    def spy(self: CpuPlacement, pids) -> None:
+        pids = list(pids)
+        pinned.append(pids)
+        original_pin(self, pids)
+
+    monkeypatch.setattr(CpuPlacement, "pin", spy)
     record = run_scenario(_short(duration=4.0), tmp_path, plot=False)
     assert record.verdict == "PASS"
     _assert_nothing_left(before, tmp_path)
+    # The CPU placement of the lockstep phase (where two CPUs could be claimed) took the
+    # controller and the writer, and every thread has its CPUs back.
+    assert all(len(pids) == 2 for pids in pinned)
+    assert all(os.sched_getaffinity(int(t)) == cpus for t in os.listdir("/proc/self/task"))
 
 
 def test_a_controller_that_dies_fails_the_run_with_its_stderr(tmp_path: Path) -> None:
@@ -77,15 +93,27 @@ def test_a_controller_that_dies_fails_the_run_with_its_stderr(tmp_path: Path) ->
 
 def test_ctrl_c_aborts_cleanly_and_keeps_the_record(tmp_path: Path) -> None:
     before = set(threading.enumerate())
-    timer = threading.Timer(6.0, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
+    stop = threading.Event()
+
+    def interrupt_once_controlling() -> None:
+        """Ctrl-C 2 s of control time into the run (40 lines of the controller's cycle
+        log), however fast the lockstep runs: the whole Fig. 8 run is still ahead."""
+        log = tmp_path / "controller.cycles.jsonl"
+        while not stop.wait(0.02):
+            with contextlib.suppress(OSError):
+                if log.read_bytes().count(b"\n") >= 40:
+                    os.kill(os.getpid(), signal.SIGINT)
+                    return
+
+    watcher = threading.Thread(target=interrupt_once_controlling, name="test-ctrl-c")
+    watcher.start()
     try:
-        record = run_scenario(_short(duration=60.0), tmp_path, plot=False)
+        record = run_scenario(_short(), tmp_path, plot=False)
     except KeyboardInterrupt:
         record = load_record(tmp_path)
     finally:
-        timer.cancel()
+        stop.set()
+        watcher.join()
     assert record.verdict == "ABORTED"
     assert load_record(tmp_path).verdict == "ABORTED"
-    before.discard(timer)
-    _assert_nothing_left(before | {timer}, tmp_path)
+    _assert_nothing_left(before, tmp_path)
