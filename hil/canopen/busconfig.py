@@ -16,6 +16,7 @@ import itertools
 import logging
 import os
 import socket
+import time
 import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -41,6 +42,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 VCAN_SETUP_HINT = "sudo scripts/vcan-setup.sh"
+REMOTE_CLOSE_S = 2.0  # s a python-can-remote bus waits for the bridge to answer its close
 
 # Keys of load_config's result that BusConfig holds as its own fields.
 _OWN_KEYS = ("interface", "channel", "bitrate")
@@ -269,15 +271,43 @@ def close_bus(bus: can.BusABC) -> None:
 
     python-can-remote's client raises OSError from shutdown() when the bridge has already
     closed the connection, leaves its socket open, and retries (and complains) from
-    `__del__`. Here it is marked shut down and its socket closed.
+    `__del__`; and its shutdown waits for the bridge's close frame without a limit (a
+    bridge busy writing to it answers late, or never). Here a python-can-remote bus gets
+    its close frame, REMOTE_CLOSE_S for the answer, then it is marked shut down and its
+    socket closed.
     """
+    if hasattr(bus, "remote_protocol"):
+        _close_remote(bus)
+        return
     try:
         bus.shutdown()
     except Exception:
         log.debug("shutdown of %r failed; marking it shut down", bus, exc_info=True)
         can.BusABC.shutdown(bus)
+
+
+def _close_remote(bus: can.BusABC) -> None:
+    """python-can-remote's `RemoteBus.shutdown`, with a deadline for the close handshake."""
+    if getattr(bus, "_is_shutdown", False):
+        return
+    from can_remote.protocol import RemoteError
+    from can_remote.websocket import WebsocketClosed
+
+    protocol = bus.remote_protocol  # type: ignore[attr-defined]
+    deadline = time.monotonic() + REMOTE_CLOSE_S
+    try:
+        protocol.close()  # our close frame; the bridge answers with its own
+        while (left := deadline - time.monotonic()) > 0:
+            with contextlib.suppress(RemoteError):
+                protocol.recv(min(left, 0.2))  # frames still on their way are dropped
+    except (WebsocketClosed, OSError):
+        pass  # closed: the answer came, or the bridge had gone already
+    except Exception:
+        log.debug("closing %r failed; marking it shut down", bus, exc_info=True)
+    finally:
+        can.BusABC.shutdown(bus)
         sock = getattr(bus, "socket", None)
-        if hasattr(bus, "remote_protocol") and isinstance(sock, socket.socket):
+        if isinstance(sock, socket.socket):
             with contextlib.suppress(OSError):
                 sock.close()
 

@@ -8,6 +8,8 @@ import os
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import can
@@ -283,3 +285,36 @@ def test_socketcan_vcan0_round_trip() -> None:
     finally:
         close_bus(a)
         close_bus(b)
+
+
+def test_close_bus_bounds_the_wait_for_a_bridge_that_never_answers_the_close(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """python-can-remote's own shutdown would wait for the close answer for ever."""
+    from hil.canopen.bridge import LoopbackBridge
+    from hil.canopen.bridge_direct import DirectClient
+    from hil.canopen.busconfig import REMOTE_CLOSE_S
+
+    with LoopbackBridge() as bridge:
+        owner = bridge.open_attached_bus()
+        quick = open_bus(BusConfig("remote", bridge.url))
+        deaf = open_bus(BusConfig("remote", bridge.url))
+        release = threading.Event()
+        try:
+            deadline = time.monotonic() + 5
+            while bridge.client_count < 2 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            t0 = time.monotonic()
+            close_bus(quick)  # answered at once
+            assert time.monotonic() - t0 < 1.0
+            # From now the bridge reads nothing more: the close frame is never answered.
+            monkeypatch.setattr(DirectClient, "_read_available",
+                                lambda self: release.wait(10.0) or True)
+            t0 = time.monotonic()
+            close_bus(deaf)
+            took = time.monotonic() - t0
+            assert REMOTE_CLOSE_S - 0.05 <= took < REMOTE_CLOSE_S + 1.5
+            assert deaf._is_shutdown
+        finally:
+            monkeypatch.undo()
+            release.set()
+            close_bus(owner)
