@@ -46,7 +46,7 @@ def write(tmp_path: Path, data: Any, name: str = "bench.yaml") -> Path:
 def test_the_default_loads_as_design_says() -> None:
     t = load_topology()
     assert t.name == "sra7" and t.source == DEFAULT_TOPOLOGY
-    assert (t.time_mode, t.sync_period_us, t.queue_depth) == ("lockstep", 50_000, 40)
+    assert (t.time_mode, t.sync_period_us, t.queue_depth) == ("lockstep", 50_000, 39)
     assert [b.name for b in t.buses] == ["host", "drive_a", "drive_b"]
     assert all(b.interface == "virtual" and b.auto_channel and b.bitrate == 1_000_000
                for b in t.buses)
@@ -64,7 +64,7 @@ def test_the_default_loads_as_design_says() -> None:
     assert sync is not None and sync.name == "maestro_a"
     assert t.sync_producer("drive_a") is None  # the Maestro's drive SYNC is its own business
     assert t.owned_buses() == {"drive_a": a, "drive_b": b}
-    assert t.resolved_options(b)["queue_depth"] == 40  # from the bench
+    assert t.resolved_options(b)["queue_depth"] == 39  # from the bench
     assert t.resolved_options(b)["sync_period_us"] == 50_000
     assert t.resolved_options(t.node("ft_tool"))["seed"] != t.resolved_options(
         t.node("ft_base"))["seed"]
@@ -315,7 +315,7 @@ def test_assembly_builds_eleven_nodes_on_three_buses_and_boots(arm: EmulatedArm)
         assert state == ("PRE_OPERATIONAL" if spec.bus == "host" else "OPERATIONAL"), spec
     for spec in arm.topology.nodes:
         assert arm.nodes[spec.name].hub is arm.hubs[spec.bus]
-    assert arm.nodes["maestro_a"].od.get(0x2000) == 40
+    assert arm.nodes["maestro_a"].od.get(0x2000) == 39
     assert arm.nodes["maestro_a"].od.get(0x1005) & (1 << 30)  # the host SYNC producer
     assert not arm.nodes["maestro_b"].od.get(0x1005) & (1 << 30)
     assert arm.nodes["ft_tool"].od.get(0x1017) == 100  # heartbeat_ms

@@ -7,8 +7,9 @@ Ctrl-C still leaves record.json, the bus logs and the controller's logs in the d
 What the scenario does not say is derived from the plant file (docs/harness.md): the
 drives start at its start pose, which is also the controller's pre-dock pose (the paper's
 runs start at the pre-dock pose); the controller's docking numbers (L0 = effector length +
-start height, v, seat travel = start height, delay estimate = queue depth × period) and
-the Maestro queue depth (comm_delay_s / period) follow the plant's set-up. The scenario's
+start height, v, seat travel = start height, delay estimate = the whole loop, queue depth +
+1 cycle) and the Maestro queue depth (comm_delay_s / period − 1: comm_delay_s is the whole
+loop, `queue_depth_for`) follow the plant's set-up. The scenario's
 controller overrides come last.
 """
 
@@ -49,6 +50,18 @@ from hil.topology import Topology, load_topology
 Progress = Callable[[str], None]
 
 
+#: SYNC cycles of the set-point path outside the Maestro queue: a set-point computed from
+#: the sample of SYNC n reaches the Maestro before SYNC n+1, which is when it enters the
+#: queue. The plant's ``comm_delay_s`` is the whole loop, sample to motion (docs/harness.md
+#: "The loop delay"), so the queue holds that delay less this cycle.
+SET_POINT_PATH_CYCLES = 1
+
+
+def queue_depth_for(loop_delay_s: float, period_s: float) -> int:
+    """Maestro queue depth (SYNC periods) for a whole-loop delay: sample → joint motion."""
+    return max(1, round(loop_delay_s / period_s) - SET_POINT_PATH_CYCLES)
+
+
 def plant_controller_overrides(ref: ReferenceRun, docking: DockingParameters,
                                queue_depth: int, period_s: float) -> dict[str, Any]:
     """The controller settings a plant set-up implies (module docstring)."""
@@ -60,7 +73,7 @@ def plant_controller_overrides(ref: ReferenceRun, docking: DockingParameters,
             "tighten_speed": docking.tighten_speed,
             "seat_travel": ref.start_height + docking.latch_depth,
         },
-        "delays": {"communication": queue_depth * period_s},
+        "delays": {"communication": (queue_depth + SET_POINT_PATH_CYCLES) * period_s},
     }
 
 
@@ -97,7 +110,7 @@ def build_settings(scenario: Scenario, directory: Path,
     period_s = topology.sync_period_us * 1e-6
     depth = scenario.bench.queue_depth
     if depth is None:
-        depth = round(ref.comm_delay_s / period_s)
+        depth = queue_depth_for(ref.comm_delay_s, period_s)
     topology = start_pose_topology(with_queue_depth(topology, depth), ref.start_joint_angles)
     overrides = deep_merge(plant_controller_overrides(ref, docking, depth, period_s),
                            thaw(scenario.controller.overrides))

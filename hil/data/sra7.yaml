@@ -24,7 +24,8 @@
 name: sra7
 time_mode: lockstep        # lockstep | realtime
 sync_period_us: 50000      # the paper's sample period, 50 ms
-queue_depth: 40            # Maestro set-point queue, SYNC periods: 40 x 50 ms = 2 s delay
+queue_depth: 39            # Maestro set-point queue, SYNC periods: 39 x 50 ms + the cycle from
+                           # the RPDO to the next SYNC = the paper's 2 s loop (docs/harness.md)
 seed: 0                    # the bench seed: each node with a seed option derives its own
 host_bus: host
 

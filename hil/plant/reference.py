@@ -22,7 +22,7 @@ __all__ = ["DATA_DIR", "REFERENCE_RUNS", "Admittance", "ReferenceRun", "load_ref
 
 DATA_DIR = Path(__file__).with_name("data")
 #: Names of the packaged reference runs.
-REFERENCE_RUNS: tuple[str, ...] = ("fig8_bench", "fig7_simulink")
+REFERENCE_RUNS: tuple[str, ...] = ("fig8_bench", "fig7_simulink", "stability_bench")
 
 
 @dataclass(frozen=True)
@@ -44,7 +44,7 @@ class ReferenceRun:
     start_joint_angles: tuple[float, ...]  # rad
     start_height: float  # m, effector tip above the seat face at the start
     sync_period_us: int
-    comm_delay_s: float  # where the paper's delay lives: the Maestro queue, not the plant
+    comm_delay_s: float  # the paper's delay: the whole loop, sample to motion (not the plant)
     admittance_z: Admittance
     admittance_other: Admittance
     expected: Mapping[str, float]

@@ -14,6 +14,9 @@ Kinds (value over the samples with ``t0 ≤ t ≤ t1``):
   value). Never settled (out of tolerance at the window end): FAIL, value None;
 * ``oscillations`` (ringing): sign changes of x − mean, counting only excursions beyond
   ±``threshold`` (a dead band, so noise around the mean is not ringing);
+* ``growth_rate``: the rate σ (1/s) of the envelope of the swings of x about ``target``
+  [0] beyond ±``threshold`` (hil/scenario/envelope.py): < 0 dying out, > 0 growing; ERROR
+  with fewer than three swings to fit;
 * ``count``: events called ``signal`` in the window (e.g. ``fault``);
 * ``time_between``: seconds from the first ``from_event`` to the first ``to_event`` at or
   after it (no series, no window).
@@ -39,6 +42,7 @@ import numpy as np
 
 from . import _check as c
 from ._check import FieldError
+from .envelope import MIN_PEAKS, growth_rate
 from .events import EVENT_NAMES, Event, EventLog
 from .series import Series
 
@@ -60,7 +64,7 @@ __all__ = [
 #: Every measurement kind (see the module docstring).
 KINDS: tuple[str, ...] = (
     "max", "min", "max_abs", "mean", "final", "band", "peak_to_peak",
-    "settling_time", "oscillations", "count", "time_between",
+    "settling_time", "oscillations", "growth_rate", "count", "time_between",
 )
 #: Kinds computed from a Series column.
 SERIES_KINDS = frozenset(KINDS) - {"count", "time_between"}
@@ -73,6 +77,7 @@ _Judged = Callable[[float, str, tuple[float, float]], "MeasurementResult"]
 _KIND_KEYS: dict[str, tuple[str, ...]] = {
     "settling_time": ("target", "tolerance"),
     "oscillations": ("threshold",),
+    "growth_rate": ("target", "threshold"),
     "time_between": ("from_event", "to_event"),
 }
 _COMMON_KEYS = ("name", "kind", "signal", "window", "unit", "limits", "reference",
@@ -226,8 +231,8 @@ class MeasurementSpec:
             raise FieldError("tolerance", "required key is missing (kind settling_time)")
         if self.tolerance is not None and not self.tolerance > 0:
             raise FieldError("tolerance", f"expected a number > 0, got {self.tolerance!r}")
-        if self.kind == "oscillations" and self.threshold is None:
-            raise FieldError("threshold", "required key is missing (kind oscillations)")
+        if self.kind in ("oscillations", "growth_rate") and self.threshold is None:
+            raise FieldError("threshold", f"required key is missing (kind {self.kind})")
         if self.threshold is not None and not self.threshold >= 0:
             raise FieldError("threshold", f"expected a number ≥ 0, got {self.threshold!r}")
         if self.low is not None and self.high is not None and self.low > self.high:
@@ -435,6 +440,16 @@ def evaluate(spec: MeasurementSpec, series: Series,
             return result(None, "FAIL", f"{never}; {note}" if note else never, window)
         first = int(np.flatnonzero(outside)[-1]) + 1 if outside.any() else 0
         return judged(float(tt[first]) - t0, note, window)
+    if kind == "growth_rate":
+        assert spec.threshold is not None
+        target = 0.0 if spec.target is None else spec.target
+        rate, peaks = growth_rate(tt, x, target, spec.threshold)
+        if rate is None:
+            few = (f"{peaks} swing(s) of {spec.signal} beyond ±{spec.threshold:g} about "
+                   f"{target:g}: at least {MIN_PEAKS} are needed to fit a growth rate")
+            return result(None, "ERROR", f"{few}; {note}" if note else few, window)
+        fitted = f"{peaks} swings fitted"
+        return judged(rate, f"{fitted}; {note}" if note else fitted, window)
     return judged(_reduce(kind, x, spec.threshold), note, window)
 
 

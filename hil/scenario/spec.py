@@ -35,6 +35,12 @@ The schema (defaults in brackets)::
     sweep:                            # optional: one run per value
       key: bench.plant_overrides.seat_stiffness
       values: [10000.0, 40000.0]
+      figures:                        # [[]] figures of the whole sweep (sweep_figures.py)
+        - name: ringing_onset         # the swept value where a measurement crosses a level
+          measurement: swing_growth   # a name of measurements
+          level: 0.0                  # [0.0]
+          unit: N/m
+          limits: {low: 5.2e4, high: 7.1e4}
 
 Paths are relative to the scenario file. ``Scenario.expand()`` applies the sweep: each
 child is validated again and named ``NAME[key=value]``. The controller's own keys are not
@@ -61,6 +67,7 @@ from . import _check as c
 from ._check import FieldError
 from .events import EVENT_NAMES
 from .measurements import MeasurementSpec
+from .sweep_figures import CrossingSpec
 
 __all__ = [
     "ACTIONS",
@@ -248,6 +255,7 @@ class SweepSpec:
 
     key: str
     values: tuple[Any, ...]
+    figures: tuple[CrossingSpec, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "values", _freeze(tuple(self.values)))
@@ -324,6 +332,8 @@ class Scenario:
             out["stop"].update(event=self.stop.event, after=self.stop.after)
         if self.sweep is not None:
             out["sweep"] = {"key": self.sweep.key, "values": thaw(self.sweep.values)}
+            if self.sweep.figures:
+                out["sweep"]["figures"] = [f.to_mapping() for f in self.sweep.figures]
         return out
 
     def expand(self) -> list[Scenario]:
@@ -440,7 +450,8 @@ class _Parser:
                            for i, item in enumerate(c.sequence(data.get("timeline", []),
                                                                "timeline"))),
             measurements=measurements,
-            sweep=None if data.get("sweep") is None else self.sweep(data["sweep"]),
+            sweep=(None if data.get("sweep") is None
+                   else self.sweep(data["sweep"], [m.name for m in measurements])),
             source=self.source,
             shown_as=self.shown,
         )
@@ -611,9 +622,9 @@ class _Parser:
             out.append(spec)
         return tuple(out)
 
-    def sweep(self, value: Any) -> SweepSpec:
+    def sweep(self, value: Any, measurements: list[str]) -> SweepSpec:
         data = c.mapping(value, "sweep")
-        c.known_keys(data, "sweep", ("key", "values"), ("key", "values"))
+        c.known_keys(data, "sweep", ("key", "values", "figures"), ("key", "values"))
         key = c.string(data["key"], "sweep.key")
         parts = key.split(".")
         if not all(parts) or parts[0] not in ("description", "bench", "controller", "stop"):
@@ -622,4 +633,10 @@ class _Parser:
         values = c.sequence(data["values"], "sweep.values")
         if not values:
             raise FieldError("sweep.values", "expected a non-empty list, got []")
-        return SweepSpec(key=key, values=tuple(values))
+        figures = tuple(
+            CrossingSpec.from_mapping(item, f"sweep.figures[{i}]", measurements)
+            for i, item in enumerate(c.sequence(data.get("figures", []), "sweep.figures")))
+        if figures:
+            for i, v in enumerate(values):
+                c.number(v, f"sweep.values[{i}]")  # a crossing interpolates numbers
+        return SweepSpec(key=key, values=tuple(values), figures=figures)

@@ -146,7 +146,7 @@ def test_the_error_names_file_dotted_key_and_expectation(tmp_path: Path) -> None
     ("bench.topology", "sra9", "bench.topology: expected a built-in topology (sra7) or an "
                                "existing file"),
     ("bench.plant", "fig9", "bench.plant: expected a built-in plant (fig7_simulink, "
-                            "fig8_bench) or an existing file"),
+                            "fig8_bench, stability_bench) or an existing file"),
     ("bench.plant_overrides", {"seat_stifness": 1.0},
      "bench.plant_overrides.seat_stifness: unknown key; expected one of adapter_position"),
     ("bench.plant_overrides", {"seat_stiffness": "stiff"},

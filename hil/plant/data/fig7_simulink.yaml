@@ -41,7 +41,8 @@ run:
   start_joint_angles_deg: [0.0, 0.0, 30.0, -60.0, 30.0, 0.0, 0.0]
   start_height: 0.25
   sync_period_us: 50000
-  comm_delay_s: 4.0               # the Simulink model's pure delay of the arm dynamics
+  comm_delay_s: 4.0               # the Simulink model's pure delay of the arm dynamics: the
+                                  # whole loop (79 cycles of queue + 1, docs/harness.md)
   admittance:
     z: {mass: 0.5, damping: 55.0, stiffness: 0.0}
     other: {mass: 0.1, damping: 80.0, stiffness: 1000.0}

@@ -50,7 +50,8 @@ run:
   start_joint_angles_deg: [0.0, 0.0, 30.0, -60.0, 30.0, 0.0, 0.0]
   start_height: 0.2               # m, effector tip above the seat face
   sync_period_us: 50000
-  comm_delay_s: 2.0               # lives in the Maestro queue (drives/maestro_queue.py), not here
+  comm_delay_s: 2.0               # the whole loop, sample to motion: 39 cycles of Maestro queue
+                                  # + 1 from the RPDO to the next SYNC (docs/harness.md)
   admittance:                     # paper units N, mm, s (SPEC §3)
     z: {mass: 0.5, damping: 80.0, stiffness: 0.0}
     other: {mass: 0.1, damping: 80.0, stiffness: 1000.0}
