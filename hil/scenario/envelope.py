@@ -16,6 +16,8 @@ swings fall into the dead band simply has fewer peaks.
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 
 __all__ = ["MIN_PEAKS", "envelope_peaks", "growth_rate"]
@@ -37,7 +39,7 @@ def envelope_peaks(t: np.ndarray, x: np.ndarray, target: float,
     cuts = np.flatnonzero(sign[1:] != sign[:-1]) + 1
     bounds = np.concatenate(([0], cuts, [d.size]))
     times, peaks = [], []
-    for lo, hi in zip(bounds[1:-2], bounds[2:-1], strict=True):  # inner half-cycles only
+    for lo, hi in pairwise(bounds[1:-1]):  # inner half-cycles only
         k = lo + int(np.argmax(np.abs(d[lo:hi])))
         times.append(tt[k])
         peaks.append(abs(d[k]))

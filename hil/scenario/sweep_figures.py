@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any
 
 from . import _check as c
@@ -104,7 +105,7 @@ def find_crossing(spec: CrossingSpec, values: Sequence[float],
             points.append((float(value), float(measured.value)))
     points.sort()
     left_out = f"; runs without {spec.measurement}: {', '.join(missing)}" if missing else ""
-    for (x0, y0), (x1, y1) in zip(points, points[1:], strict=False):
+    for (x0, y0), (x1, y1) in pairwise(points):
         if (y0 - spec.level) * (y1 - spec.level) <= 0.0 and y0 != y1:
             x = x0 + (spec.level - y0) * (x1 - x0) / (y1 - y0)
             note = (f"{spec.measurement} crosses {spec.level:g} between {x0:g} ({y0:.4g}) "

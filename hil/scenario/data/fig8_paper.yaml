@@ -3,9 +3,16 @@
 name: fig8_paper
 description: >
   Fig. 8 set-up (start 200 mm above the adapter, cable pull-in at 4 mm/s, 1200 N adapter,
-  2 s Maestro queue delay, 50 ms SYNC; Z admittance M 0.5 N*s^2/mm, B 80 N*s/mm, K 0).
-  Limits from issue 6: plateau = B*v = 320 N within 10 %, post-seat swing at most 100 N,
-  force back within 10 N of zero within 25 s of seating, peak under the 1200 N lift-off.
+  2 s loop delay tau, 50 ms SYNC; Z admittance M 0.5 N*s^2/mm, B 80 N*s/mm, K 0). Expected
+  (SPEC section 4 linear model: tension-only 20 N/mm cable reeled at v, seat 10 N/mm after
+  the latch, pure delay tau, eq. 23 at 50 ms): plateau = B*v = 320 N (a pure damper under a
+  target moving at v, whatever the delay); peak 333 N, the overshoot while the delayed arm
+  catches up (k_cable*tau/B = 0.5; the paper's bench reported 340 N); post-seat swing
+  k_seat*v*tau = 80 N (the arm keeps moving at v for one delay after the seat stops it;
+  model 79.3 N); back within 10 N of zero 15.1 s after seating. The harness gives 336.5 N,
+  319.6 N, 81.5 N and 15.5 s. Limits: peak within the paper's 340 N + 15 %, plateau B*v
+  +-10 %, swing at most 100 N, settling within 25 s, no lift-off; each is shown to fail on a
+  physical variant in tests/scenarios/test_limits_can_fail.py.
 bench:
   plant: fig8_bench
   duration: 120.0
@@ -20,9 +27,9 @@ measurements:
     signal: contact_fz
     window: {from: {event: capture}, to: end}
     unit: N
-    limits: {high: 1200.0}
+    limits: {high: 391.0}
     reference: 340.0
-    description: below the adapter's 1200 N weight (no lift-off); the paper reports 340 N
+    description: the paper's 340 N + 15 % (linear model 333 N)
   - name: plateau_force
     kind: mean
     signal: contact_fz

@@ -30,8 +30,9 @@ measurements:
     signal: contact_fz
     window: {from: {event: capture}, to: end}
     unit: N
-    limits: {high: 1200.0}
+    limits: {high: 391.0}
     reference: 340.0
+    description: as fig8_paper (the paper's 340 N + 15 %); the offset acts laterally
   - name: peak_lateral_force
     kind: max_abs
     signal: contact_fx
