@@ -77,6 +77,7 @@ class PlannedRun:
 
     scenario: Scenario
     directory: Path
+    sweep: Scenario | None = None  # the sweep this run is a value of, if it has figures
 
     @property
     def name(self) -> str:
@@ -102,10 +103,40 @@ def plan_runs(scenario: Scenario, directory: Path) -> list[PlannedRun]:
     leaf = scenario.sweep.key.rsplit(".", 1)[-1]
     taken: set[str] = set()
     runs = []
+    parent = scenario if scenario.sweep.figures else None
     for child, value in zip(children, scenario.sweep.values, strict=True):
         part = _SAFE.sub("_", f"{leaf}={value}").strip("._")[:80] or "value"
-        runs.append(PlannedRun(child, directory / unique_name(part, taken)))
+        runs.append(PlannedRun(child, directory / unique_name(part, taken), parent))
     return runs
+
+
+def with_sweep_figures(runs: Sequence[PlannedRun], records: list[RunRecord]) -> list[RunRecord]:
+    """``records`` (of ``runs``, in order) with each sweep's own record after its last run.
+
+    A sweep with figures (hil/scenario/sweep_figures.py) is judged as a whole too: its
+    record goes to the directory above its runs' and is folded into the batch's verdict
+    like any run's. A sweep none of whose runs started gets none.
+    """
+    from hil.scenario.record import RecordWriter
+    from hil.scenario.sweep_figures import sweep_record
+
+    out: list[RunRecord] = []
+    for index, record in enumerate(records):
+        out.append(record)
+        parent = runs[index].sweep
+        last = index + 1 == len(records) or runs[index + 1].sweep is not parent
+        if parent is None or not last:
+            continue
+        children = [r for r, run in zip(records, runs, strict=False) if run.sweep is parent]
+        root = runs[index].directory.parent
+        sweep = sweep_record(parent, children)
+        try:
+            RecordWriter(root).write(sweep)
+        except OSError as exc:
+            sweep.notes.append(f"record not written: {exc}")
+        sweep.location = root
+        out.append(sweep)
+    return out
 
 
 def select(runs: Sequence[PlannedRun], pattern: str | None) -> list[PlannedRun]:
@@ -185,6 +216,7 @@ def execute(runs: Sequence[PlannedRun], progress: Progress, *, mode: str | None 
             batch.records.append(record)
             progress.finish(record)
     batch.not_started = len(runs) - len(batch.records)
+    batch.records = with_sweep_figures(runs, batch.records)
     return batch
 
 
@@ -380,11 +412,12 @@ def run_summary(record: RunRecord) -> str:
     for bus, log in sorted(record.bus_logs.items()):
         lines.append(f"  bus log:  {bus}: {record.path(log) or log}")
     timing = record.timing
-    lines.append(f"  timing:   wall {_number(timing.wall_s, '.1f')} s, bench "
-                 f"{_number(timing.bench_s, '.1f')} s, real-time factor "
-                 f"{_number(timing.realtime_factor, '.2f')}"
-                 + (f", {timing.lockstep_timeouts} lockstep timeouts"
-                    if timing.lockstep_timeouts else ""))
+    if timing.bench_s is not None or timing.wall_s is not None:  # a sweep's record has none
+        lines.append(f"  timing:   wall {_number(timing.wall_s, '.1f')} s, bench "
+                     f"{_number(timing.bench_s, '.1f')} s, real-time factor "
+                     f"{_number(timing.realtime_factor, '.2f')}"
+                     + (f", {timing.lockstep_timeouts} lockstep timeouts"
+                        if timing.lockstep_timeouts else ""))
     lines += [f"  note:     {note}" for note in record.notes]
     return "\n".join(lines)
 

@@ -20,13 +20,20 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .spec import Scenario
 
 from . import _check as c
 from ._check import FieldError
-from .measurements import MeasurementResult, within_limits
+from .measurements import MeasurementResult, outcome, within_limits
+from .record import RunRecord, now_iso
 
-__all__ = ["CrossingSpec", "find_crossing"]
+__all__ = ["SWEEP_SUFFIX", "CrossingSpec", "find_crossing", "sweep_record"]
+
+#: The name of a sweep's own record: ``NAME[sweep]`` beside its runs ``NAME[key=value]``.
+SWEEP_SUFFIX = "[sweep]"
 
 
 @dataclass(frozen=True)
@@ -118,3 +125,29 @@ def find_crossing(spec: CrossingSpec, values: Sequence[float],
     shown = ", ".join(f"{x:g}: {y:.4g}" for x, y in points) or "none"
     return result(None, "ERROR", f"{spec.measurement} never crosses {spec.level:g} over the "
                                  f"sweep ({shown}){left_out}")
+
+
+def sweep_record(scenario: Scenario, children: Sequence[RunRecord]) -> RunRecord:
+    """The sweep's own record: its figures as measurements, judged like a run's.
+
+    ``children`` are the records of the sweep's runs in the order of ``sweep.values``. A
+    sweep with a run that did not finish (ABORTED) has no figures to speak of: ERROR. Its
+    scenario mapping is the sweep's (key, values, figures), so the record says what was
+    swept and is read back like any other (``hil report``, the HTML report, JUnit).
+    """
+    sweep = scenario.sweep
+    assert sweep is not None and sweep.figures, "sweep_record needs a sweep with figures"
+    mapping = scenario.to_mapping()
+    mapping["name"] = scenario.name + SWEEP_SUFFIX
+    unfinished = [r.name for r in children if r.verdict == "ABORTED"]
+    if unfinished or len(children) != len(sweep.values):
+        aborted = f"; aborted: {', '.join(unfinished)}" if unfinished else ""
+        note = (f"not every run of the sweep finished ({len(children)} of "
+                f"{len(sweep.values)}{aborted})")
+        return RunRecord(scenario=mapping, verdict="ERROR", notes=[note], finished=now_iso())
+    by_name = [{m.name: m for m in record.measurements} for record in children]
+    values = [float(v) for v in sweep.values]
+    figures = [find_crossing(spec, values, by_name) for spec in sweep.figures]
+    return RunRecord(scenario=mapping, verdict=outcome(figures), measurements=figures,
+                     notes=[f"figures of the sweep over {sweep.key}: {len(children)} runs"],
+                     finished=now_iso())

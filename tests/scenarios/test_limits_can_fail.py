@@ -11,7 +11,8 @@ stability k·τ/B < π/2) so a variant that passed would be a finding, not a fla
 
 ``test_every_limit_is_shown_to_fail`` holds the variants against the scenario files: a new
 limit without a variant that violates it fails here, unless it is listed in ``NOT_YET``
-with the reason (each such entry is an open item of the issue, not a pass).
+with the reason (each such entry is an open item of the issue, not a pass). A sweep's own
+figures (stability_paper's ringing onset) have their variant in test_stability.py.
 """
 
 from __future__ import annotations
@@ -119,7 +120,6 @@ VARIANTS: tuple[Variant, ...] = (
 NOT_YET: dict[tuple[str, str], str] = {
     ("fig8_improved", "ringing"): "the paper law's post-seat decay makes at most 2 swings of "
                                   "5 N; a ringing variant of the improved law is the law's own",
-    ("stability_paper", "ringing_onset"): "a sweep figure: tests/scenarios/test_stability.py",
 }
 for _fault in ("fault_drive", "fault_frame_loss", "fault_heartbeat", "fault_reboot",
                "fault_sync", "fault_ft_dropout"):
