@@ -44,7 +44,7 @@ from hil.scenario import (
     evaluate_all,
     outcome,
 )
-from hil.scenario.spec import thaw
+from hil.scenario.spec import AFTER_EXIT_S, thaw
 from hil.topology import Topology, load_topology
 
 Progress = Callable[[str], None]
@@ -129,8 +129,10 @@ def build_settings(scenario: Scenario, directory: Path,
         stop_on=stop.on,
         stop_event=stop.event,
         stop_after_s=stop.after,
+        after_exit_s=stop.after if stop.on == "controller_exit" else AFTER_EXIT_S,
         timeline=_timeline(scenario),
         frame_loss_seed=scenario.bench.seed,
+        reel_interlock=scenario.bench.reel_interlock,
     )
     return settings, ref, topology
 

@@ -91,6 +91,13 @@ def integer(value: Any, path: str, *, low: int | None = None, high: int | None =
     return value
 
 
+def boolean(value: Any, path: str) -> bool:
+    """true or false (YAML 1.2: not yes/no/on/off, which the strict reader keeps as text)."""
+    if not isinstance(value, bool):
+        raise FieldError(path, f"expected true or false, got {show(value)}")
+    return value
+
+
 def string(value: Any, path: str, *, choices: Iterable[str] | None = None,
            nonempty: bool = True) -> str:
     """A string, optionally one of ``choices``."""

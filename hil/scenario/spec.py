@@ -19,11 +19,13 @@ The schema (defaults in brackets)::
       seed: 0                         # int ≥ 0 [0]
       duration: 130.0                 # required: s of bench time, the longest run (> 0)
       queue_depth: null               # int ≥ 1 overriding the topology's [null]
+      reel_interlock: true            # the reel stops at the arm's safe stop [true]
     controller:
       config: default                 # "default" or a path to a controller YAML [default]
       overrides: {}                   # nested mapping deep-merged into the controller YAML
       argv: null                      # list of strings: a program to start instead
     stop: {on: controller_exit}       # controller_exit | duration | event (+ event, after)
+                                      # controller_exit: after [1.0] s more without it
     timeline:                         # [[]]
       - at: {time: 30.0}              # or {cycle: 600} or {event: capture, offset: 10.0}
                                       # (times and offsets ≥ 0: an action cannot precede
@@ -90,6 +92,8 @@ __all__ = [
 #: The packaged scenarios.
 SCENARIO_DIR = Path(__file__).resolve().parent / "data"
 #: The packaged topologies (hil/data/NAME.yaml, as hil/topology.py reads them).
+#: s of bench time a run goes on after the controller exits, unless ``stop.after`` says.
+AFTER_EXIT_S = 1.0
 TOPOLOGY_DIR = Path(__file__).resolve().parent.parent / "data"
 MODES = ("lockstep", "realtime")
 STOP_ON = ("controller_exit", "duration", "event")
@@ -183,6 +187,7 @@ class BenchSpec:
     plant_overrides: Mapping[str, Any] = field(default_factory=dict, hash=False)
     seed: int = 0
     queue_depth: int | None = None
+    reel_interlock: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plant_overrides", _freeze(self.plant_overrides))
@@ -206,7 +211,11 @@ class StopSpec:
 
     on: Literal["controller_exit", "duration", "event"] = "controller_exit"
     event: str | None = None
-    after: float = 0.0
+    after: float = 0.0  # s after the event, or (controller_exit) after the exit
+
+    def __post_init__(self) -> None:
+        if self.on == "controller_exit" and self.after == 0.0:
+            object.__setattr__(self, "after", AFTER_EXIT_S)
 
 
 @dataclass(frozen=True)
@@ -318,6 +327,7 @@ class Scenario:
                 "seed": bench.seed,
                 "duration": bench.duration,
                 "queue_depth": bench.queue_depth,
+                "reel_interlock": bench.reel_interlock,
             },
             "controller": {
                 "config": self.controller.config,
@@ -330,6 +340,8 @@ class Scenario:
         }
         if self.stop.on == "event":
             out["stop"].update(event=self.stop.event, after=self.stop.after)
+        elif self.stop.on == "controller_exit" and self.stop.after != AFTER_EXIT_S:
+            out["stop"]["after"] = self.stop.after
         if self.sweep is not None:
             out["sweep"] = {"key": self.sweep.key, "values": thaw(self.sweep.values)}
             if self.sweep.figures:
@@ -460,7 +472,8 @@ class _Parser:
     def bench(self, value: Any) -> BenchSpec:
         data = c.mapping(value, "bench")
         c.known_keys(data, "bench", ("topology", "mode", "plant", "plant_overrides", "seed",
-                                     "duration", "queue_depth"), ("plant", "duration"))
+                                     "duration", "queue_depth", "reel_interlock"),
+                     ("plant", "duration"))
         topology = self.reference(data.get("topology", "sra7"), "bench.topology", TOPOLOGY_DIR,
                                   "topology")
         plant = self.reference(data["plant"], "bench.plant", PLANT_DIR, "plant")
@@ -475,6 +488,7 @@ class _Parser:
             plant_overrides=overrides,
             seed=c.integer(data.get("seed", 0), "bench.seed", low=0),
             queue_depth=None if queue is None else c.integer(queue, "bench.queue_depth", low=1),
+            reel_interlock=c.boolean(data.get("reel_interlock", True), "bench.reel_interlock"),
         )
 
     def reference(self, value: Any, path: str, builtin_dir: Path, what: str) -> str:
@@ -554,6 +568,10 @@ class _Parser:
                                      "loader); load with load_scenario or quote it: 'on'")
         data = c.mapping(value, "stop")
         on = c.string(data.get("on"), "stop.on", choices=STOP_ON)
+        if on == "controller_exit":
+            c.known_keys(data, "stop", ("on", "after"), ("on",))
+            return StopSpec(on=on, after=c.number(data.get("after", AFTER_EXIT_S),
+                                                  "stop.after", low=0.0, low_open=True))
         if on != "event":
             c.known_keys(data, "stop", ("on",), ("on",))
             return StopSpec(on=on)  # type: ignore[arg-type]

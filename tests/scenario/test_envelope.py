@@ -39,7 +39,7 @@ def test_the_rate_of_an_exponential_envelope_is_recovered(
     at most e·Σ|t − t̄| / Σ(t − t̄)² ≤ 4e/D (equally spaced peaks give 3e/D)."""
     duration = 6.0 * period
     t, x = ringing(sigma, period, amplitude, phase, duration, offset)
-    threshold = 1.0
+    threshold = 0.5 * amplitude * math.exp(min(sigma, 0.0) * duration)  # every swing counts
     rate, peaks = growth_rate(t, x, offset, threshold)
     times, _ = envelope_peaks(t, x, offset, threshold)
     assert rate is not None and peaks >= MIN_PEAKS
