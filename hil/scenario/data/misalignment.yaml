@@ -4,8 +4,11 @@ description: >
   The adapter sits 8 mm off the effector axis and tilted 1.5 degrees about its x axis
   (envelope: 50 mm, 5 degrees; the latch needs 10 mm and 2 degrees). The capture
   mechanism's lateral and tilt springs push back; the arm's admittance (K 1000 N/mm
-  laterally) yields a little and the docking must still latch with the contact force
-  well under the lift-off weight.
+  laterally) yields a little and the docking must still latch. Expected: the lateral
+  spring takes 8 mm x 10 N/mm = 80 N (the admittance yields 0.08 mm of it); the axial
+  loop is fig8_paper's (peak ~336 N, plateau B*v = 320 N); the 200 mm pull-in at 4 mm/s
+  latches about 50 s after the capture (limit 70 s); the capture springs centre the tip
+  as it is pulled in (measured: 2 mm at the end), inside the 10 mm latch tolerance.
 bench:
   plant: fig8_bench
   duration: 120.0
