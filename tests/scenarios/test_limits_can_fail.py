@@ -110,6 +110,21 @@ VARIANTS: tuple[Variant, ...] = (
             "a controller that tolerates 10 stale samples: (10 + 1) x 50 ms = 0.55 s (> 0.2)",
             {"controller": {"overrides": {"ft": {"stale_cycles": 10}}}},
             ("fault_to_safe_stop",)),
+    Variant("fault_frame_loss",
+            "0.1 % frame loss instead of 5 %: the first lost SYNC (a cycle the controller "
+            "sends no set-points in, which reaches the drives one loop later as an IP "
+            "underflow) comes 1/p = 1000 cycles = 50 s after the loss starts on average, "
+            "three stale F/T samples in a row at p³ per cycle practically never (> 20 s; "
+            "the run is seeded: this one trips 25.7 s in)",
+            {"timeline": [{"at": {"event": "capture", "offset": 20.0}, "action": "fault",
+                           "fault": "frame_loss", "args": {"probability": 0.001}}],
+             "bench": {"duration": 200.0}},
+            ("fault_to_safe_stop",)),
+    Variant("fault_reboot",
+            "a controller that reconfigures a rebooted node instead of aborting: the reboot's "
+            "SDO work holds its cycle loop ~2 s, the other Maestro's axes run dry and fault",
+            {"controller": {"overrides": {"watch": {"on_reboot": "reconfigure"}}}},
+            ("fault_to_safe_stop",)),
     Variant("fault_heartbeat",
             "a controller whose heartbeat consumer time is 1 s: about 1.05 s (> 0.4)",
             {"controller": {"overrides": {"timeouts": {"heartbeat": 1.0}}}},
@@ -127,7 +142,7 @@ for _fault in ("fault_drive", "fault_frame_loss", "fault_heartbeat", "fault_rebo
         "the record ends 1 s after the controller's exit and the reel stops with the arm: "
         "no set-up raises the force from ~320 N to 800 N in that second")
     NOT_YET[(_fault, "no_lift_off")] = "as force_after_stop: 1200 N cannot be reached"
-for _fault in ("fault_drive", "fault_frame_loss", "fault_reboot", "fault_sync"):
+for _fault in ("fault_drive", "fault_sync"):
     NOT_YET[(_fault, "fault_to_safe_stop")] = (
         "the trip follows the frame that shows the fault in the same cycle; a slower "
         "controller for this fault is not configurable yet")

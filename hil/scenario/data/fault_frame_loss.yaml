@@ -1,12 +1,15 @@
 # 5 % frame loss on the host bus during tightening.
 name: fault_frame_loss
 description: >
-  Fig. 8 run, paper law; 20 s into the tightening: Every device frame on the host bus is dropped with probability 0.05 (seeded). Lost
-  F/T frames make stale samples; three in a row trip the supervisor, and the quick stop
-  (RPDOs from the controller are not dropped) is applied at the next SYNC. The run is
-  seeded, so when that happens is fixed; the bound is the stale-sample rule's 0.2 s
-  after the third unusable sample, measured here from the start of the loss with a
-  generous 20 s.
+  Fig. 8 run, paper law; 20 s into the tightening every device frame on the host bus is
+  dropped with probability p = 0.05 (seeded; the controller's RPDOs are not dropped). Two
+  ways to a trip: a lost SYNC is a cycle in which the controller sends no set-points, and
+  that gap reaches the drives one loop (39 queue cycles) later as an IP buffer underflow
+  (EMCY 0xFF02, forwarded by the Maestro); three stale F/T samples in a row trip the
+  supervisor. The first comes after 1/p = 20 cycles + 1.95 s = 2.95 s on average, the
+  second is rarer. Measured (this seed): the underflow EMCY 2.8 s after the loss starts,
+  quick stop at the next SYNC. The limit, 20 s from the start of the loss, is generous:
+  at 0.1 % loss the first lost SYNC comes ~50 s in and the run fails it.
 bench:
   plant: fig8_bench
   duration: 60.0
