@@ -120,6 +120,13 @@ VARIANTS: tuple[Variant, ...] = (
                            "fault": "frame_loss", "args": {"probability": 0.001}}],
              "bench": {"duration": 200.0}},
             ("fault_to_safe_stop",)),
+    Variant("fault_drive",
+            "joint 3 seizes (code 0x8611: the joint is blocked) instead of an over-current: "
+            "no EMCY at the fault; the drive reports only once its own supervision sees it "
+            "(here the stuck-motor check, EMCY 0x7121, 0.6 s later: > 0.1 s)",
+            {"timeline": [{"at": {"event": "capture", "offset": 20.0}, "action": "fault",
+                           "fault": "drive_fault", "args": {"joint": 3, "code": 0x8611}}]},
+            ("fault_to_safe_stop",)),
     Variant("fault_reboot",
             "a controller that reconfigures a rebooted node instead of aborting: the reboot's "
             "SDO work holds its cycle loop ~2 s, the other Maestro's axes run dry and fault",
@@ -142,7 +149,7 @@ for _fault in ("fault_drive", "fault_frame_loss", "fault_heartbeat", "fault_rebo
         "the record ends 1 s after the controller's exit and the reel stops with the arm: "
         "no set-up raises the force from ~320 N to 800 N in that second")
     NOT_YET[(_fault, "no_lift_off")] = "as force_after_stop: 1200 N cannot be reached"
-for _fault in ("fault_drive", "fault_sync"):
+for _fault in ("fault_sync",):
     NOT_YET[(_fault, "fault_to_safe_stop")] = (
         "the trip follows the frame that shows the fault in the same cycle; a slower "
         "controller for this fault is not configurable yet")
