@@ -21,6 +21,7 @@ from typing import IO
 BUS_ARGS = "{bus_args}"
 CONFIG_ARG = "{config}"
 CYCLE_LOG_ARG = "{cycle_log}"
+CYCLE_LOG_FILE = "controller.cycles.jsonl"  # in the run directory: what {cycle_log} becomes
 TERMINATE_GRACE_S = 5.0
 
 

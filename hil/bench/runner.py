@@ -40,7 +40,7 @@ import numpy as np
 
 from hil.assembly import EmulatedArm, build_emulated_arm
 from hil.bench.buslog import BusLog
-from hil.bench.controller_process import ControllerProcess, default_argv
+from hil.bench.controller_process import CYCLE_LOG_FILE, ControllerProcess, default_argv
 from hil.bench.placement import CpuPlacement
 from hil.canopen.busconfig import BusConfig
 from hil.canopen.faults import FaultInjector, FaultRule
@@ -120,6 +120,7 @@ class BenchResult:
     events: list[Event] = field(default_factory=list)
     bus_logs: dict[str, Path] = field(default_factory=dict)
     controller_exit: int | None = None
+    controller_stopped: bool = False  # still running at the end: the bench stopped it
     controller_stderr: str = ""
     controller_argv: list[str] = field(default_factory=list)
     wall_s: float = 0.0
@@ -345,7 +346,7 @@ class Bench:
         self.controller = ControllerProcess(
             argv, bus, self.directory,
             {"config": str(s.controller_config),
-             "cycle_log": str(self.directory / "controller.cycles.jsonl")},
+             "cycle_log": str(self.directory / CYCLE_LOG_FILE)},
         )
         self.result.controller_argv = self.controller.argv
         self.controller.start()
@@ -659,6 +660,7 @@ class Bench:
 
     def _shutdown(self) -> None:
         if self.controller is not None:
+            self.result.controller_stopped = self.controller.running
             self.result.controller_exit = self.controller.stop()
             self.result.controller_stderr = self.controller.stderr_tail()
         for injector in self.faults.values():

@@ -22,6 +22,7 @@ from typing import Any
 
 from hil.bench.actions import fault_action
 from hil.bench.controller_config import deep_merge, derive_controller_config
+from hil.bench.controller_process import CYCLE_LOG_FILE
 from hil.bench.runner import (
     Bench,
     BenchResult,
@@ -43,6 +44,7 @@ from hil.scenario import (
     evaluate_all,
     outcome,
 )
+from hil.scenario.controller_outcome import cut_windows, judge, seen_outcome
 from hil.scenario.spec import thaw
 from hil.topology import Topology, load_topology
 
@@ -163,9 +165,15 @@ def run_scenario(
         record.series_path = writer.write_series(series)
         record.events = list(events)
         record.bus_logs = {name: path.name for name, path in result.bus_logs.items()}
+        seen = seen_outcome(result.controller_exit, stopped_by_bench=result.controller_stopped,
+                            events=events, end_t=result.bench_s,
+                            cycle_log=out / CYCLE_LOG_FILE)
         record.controller = ControllerInfo(result.controller_argv, result.controller_exit,
-                                           result.controller_stderr)
-        record.measurements = evaluate_all(scenario.measurements, series, events)
+                                           result.controller_stderr, seen.to_dict())
+        measured = evaluate_all(scenario.measurements, series, events)
+        if seen.died_mid_run and seen.t is not None:
+            measured = cut_windows(scenario.measurements, measured, seen.t)
+        record.measurements = [judge(scenario.expectation, seen), *measured]
         record.notes += result.errors
         if result.interrupted:
             record.verdict = "ABORTED"

@@ -24,9 +24,10 @@ negative). An anchor event that never happened makes the result ERROR with a not
 missing column, an empty window or a window whose end precedes its start. NaN samples (a
 column that started late) are dropped and counted in the note.
 
-:func:`outcome` folds results: any FAIL → FAIL, else any ERROR → ERROR, else PASS. A
+:func:`outcome` folds results: any FAIL → FAIL, else any ERROR or CUT → ERROR, else PASS. A
 limit violation is the stronger statement (the device under test is wrong), an ERROR only
-says the bench could not tell.
+says the bench could not tell. CUT is what a window the controller's death cut short is
+marked (hil/scenario/controller_outcome.py): neither PASS nor FAIL.
 """
 
 from __future__ import annotations
@@ -64,8 +65,9 @@ KINDS: tuple[str, ...] = (
 )
 #: Kinds computed from a Series column.
 SERIES_KINDS = frozenset(KINDS) - {"count", "time_between"}
-VERDICTS: tuple[str, ...] = ("PASS", "FAIL", "ERROR")
-Verdict = Literal["PASS", "FAIL", "ERROR"]
+#: CUT: the controller died inside the window (controller_outcome.py): not judged.
+VERDICTS: tuple[str, ...] = ("PASS", "FAIL", "ERROR", "CUT")
+Verdict = Literal["PASS", "FAIL", "ERROR", "CUT"]
 _Result = Callable[[float | None, Verdict, str, tuple[float, float] | None], "MeasurementResult"]
 _Judged = Callable[[float, str, tuple[float, float]], "MeasurementResult"]
 
@@ -357,11 +359,11 @@ def within_limits(value: float, low: float | None, high: float | None) -> bool:
 
 
 def outcome(results: Iterable[MeasurementResult]) -> Verdict:
-    """Any FAIL → FAIL, else any ERROR → ERROR, else PASS (also for no results)."""
+    """Any FAIL → FAIL, else any ERROR or CUT → ERROR, else PASS (also for no results)."""
     verdicts = {r.verdict for r in results}
     if "FAIL" in verdicts:
         return "FAIL"
-    if "ERROR" in verdicts:
+    if verdicts & {"ERROR", "CUT"}:
         return "ERROR"
     return "PASS"
 

@@ -2,7 +2,8 @@
 
 ``record.json`` holds the scenario as run (its complete mapping), the verdict, every
 measurement result, every event, the seeds, the versions of everything that ran, the
-controller's argv / exit code / stderr tail, timing and notes; the bulky data sits next to
+controller's argv / exit code / stderr tail / outcome as seen (controller_outcome.py),
+timing and notes; the bulky data sits next to
 it (``series.csv``, one log per bus) and is referenced by relative path, so the directory
 can be moved or archived whole.
 
@@ -78,11 +79,12 @@ def collect_versions() -> dict[str, str]:
 
 @dataclass
 class ControllerInfo:
-    """The program under test as it ran."""
+    """The program under test as it ran; ``outcome``: how it ended (SeenOutcome.to_dict)."""
 
     argv: list[str] = field(default_factory=list)
     exit_code: int | None = None
     stderr_tail: str = ""
+    outcome: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -146,7 +148,8 @@ class RunRecord:
             "versions": self.versions,
             "controller": {"argv": list(self.controller.argv),
                            "exit_code": self.controller.exit_code,
-                           "stderr_tail": self.controller.stderr_tail},
+                           "stderr_tail": self.controller.stderr_tail,
+                           "outcome": self.controller.outcome},
             "timing": {"wall_s": self.timing.wall_s, "bench_s": self.timing.bench_s,
                        "realtime_factor": self.timing.realtime_factor,
                        "lockstep_timeouts": self.timing.lockstep_timeouts},
@@ -178,7 +181,8 @@ class RunRecord:
             seeds=dict(data.get("seeds", {})),
             versions=dict(data.get("versions", {})),
             controller=ControllerInfo(list(ctl.get("argv", [])), ctl.get("exit_code"),
-                                      str(ctl.get("stderr_tail", ""))),
+                                      str(ctl.get("stderr_tail", "")),
+                                      dict(ctl.get("outcome") or {})),
             timing=Timing(_float(tim.get("wall_s")), _float(tim.get("bench_s")),
                           _float(tim.get("realtime_factor")),
                           int(tim.get("lockstep_timeouts", 0))),

@@ -32,6 +32,9 @@ The schema (defaults in brackets)::
         fault: drive_fault            # (action fault) a name of FAULTS
         args: {joint: 3}              # checked against FAULTS / ACTIONS, defaults filled in
     measurements: [...]               # MeasurementSpec mappings (measurements.py)
+    expect: {exit: 4, trip: [emcy]}   # the controller's outcome (controller_outcome.py)
+                                      # [exit 0 with the docking done; {exit: running}
+                                      # when stop.on is duration or event]
     sweep:                            # optional: one run per value
       key: bench.plant_overrides.seat_stiffness
       values: [10000.0, 40000.0]
@@ -59,6 +62,7 @@ from hil.yaml_file import read_yaml_file
 
 from . import _check as c
 from ._check import FieldError
+from .controller_outcome import Expectation
 from .events import EVENT_NAMES
 from .measurements import MeasurementSpec
 
@@ -265,8 +269,14 @@ class Scenario:
     timeline: tuple[TimelineEntry, ...] = ()
     measurements: tuple[MeasurementSpec, ...] = ()
     sweep: SweepSpec | None = None
+    expect: Expectation | None = None  # None: Expectation.default(stop.on)
     source: Path | None = field(default=None, compare=False)
     shown_as: str | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def expectation(self) -> Expectation:
+        """The controller outcome the run is judged on (the file's, or the default)."""
+        return self.expect if self.expect is not None else Expectation.default(self.stop.on)
 
     # ------------------------------------------------------------------ paths
     @property
@@ -319,6 +329,7 @@ class Scenario:
             "stop": {"on": self.stop.on},
             "timeline": [entry.to_mapping() for entry in self.timeline],
             "measurements": [m.to_mapping() for m in self.measurements],
+            "expect": self.expectation.to_mapping(),
         }
         if self.stop.on == "event":
             out["stop"].update(event=self.stop.event, after=self.stop.after)
@@ -332,6 +343,8 @@ class Scenario:
             return [self]
         base = self.to_mapping()
         del base["sweep"]
+        if self.expect is None:
+            del base["expect"]  # each child's default follows its own stop
         key = self.sweep.key
         children = []
         for index, value in enumerate(self.sweep.values):
@@ -424,7 +437,8 @@ class _Parser:
 
     def scenario(self, data: Mapping[str, Any]) -> Scenario:
         c.known_keys(data, "", ("name", "description", "bench", "controller", "stop",
-                                "timeline", "measurements", "sweep"), ("name", "bench"))
+                                "timeline", "measurements", "sweep", "expect"),
+                     ("name", "bench"))
         name = c.string(data["name"], "name")
         if not _NAME.match(name):
             raise FieldError("name", f"expected lower-case letters, digits and _ "
@@ -441,6 +455,7 @@ class _Parser:
                                                                "timeline"))),
             measurements=measurements,
             sweep=None if data.get("sweep") is None else self.sweep(data["sweep"]),
+            expect=None if "expect" not in data else Expectation.from_mapping(data["expect"]),
             source=self.source,
             shown_as=self.shown,
         )

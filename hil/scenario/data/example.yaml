@@ -23,6 +23,12 @@ controller:
 
 stop: {on: event, event: safe_stop, after: 2.0}
 
+# The controller's outcome (hil/scenario/controller_outcome.py); without this section:
+# {exit: running} for a run that stops on an event (the bench ends it), {exit: 0,
+# docking: done} for one that stops on the controller's exit. The drive fault after the latch should trip the
+# following-error check (exit 4, the supervisor's reason as its cycle log names it).
+expect: {exit: 4, trip: [following_error]}
+
 timeline:
   - at: {event: latch, offset: 10.0}
     action: fault

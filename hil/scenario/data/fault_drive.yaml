@@ -11,6 +11,7 @@ bench:
 controller:
   overrides: {control: {law: paper}}
 stop: {on: controller_exit}
+expect: {exit: 4, trip: [emcy]}  # the drive's EMCY 0x8311, forwarded by its Maestro
 timeline:
   - at: {event: capture, offset: 20.0}
     action: fault

@@ -13,6 +13,9 @@ bench:
 controller:
   overrides: {control: {law: paper}}
 stop: {on: controller_exit}
+# a lost SYNC leaves the drives' IP buffers empty (EMCY 0xFF02: this seeded run), lost
+# F/T frames make stale samples: either is the right trip
+expect: {exit: 4, trip: [emcy, ft_stale]}
 timeline:
   - at: {event: capture, offset: 20.0}
     action: fault

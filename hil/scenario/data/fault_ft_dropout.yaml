@@ -10,6 +10,7 @@ bench:
 controller:
   overrides: {control: {law: paper}}
 stop: {on: controller_exit}
+expect: {exit: 4, trip: [ft_stale]}
 timeline:
   - at: {event: capture, offset: 20.0}
     action: fault

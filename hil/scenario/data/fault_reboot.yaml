@@ -10,6 +10,7 @@ bench:
 controller:
   overrides: {control: {law: paper}}
 stop: {on: controller_exit}
+expect: {exit: 1, reason: rebooted}  # watch.on_reboot: abort, a sequence abort
 timeline:
   - at: {event: capture, offset: 20.0}
     action: fault

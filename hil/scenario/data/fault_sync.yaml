@@ -12,6 +12,7 @@ bench:
 controller:
   overrides: {control: {law: paper}}
 stop: {on: controller_exit}
+expect: {exit: 4, trip: [sync_lost]}
 timeline:
   - at: {event: capture, offset: 20.0}
     action: fault
