@@ -14,8 +14,9 @@ the run record from a fixture::
         assert hil_record.verdict == "PASS", verdict_summary(hil_record)
 
     def test_short_runs(hil_run_scenario):
-        for seed in (0, 1):
-            record = hil_run_scenario("fig8_paper", seed=seed, duration=8.0, measurements=())
+        for seed in (0, 1):  # cut to 8 s: the controller is still docking when it ends
+            record = hil_run_scenario("fig8_paper", seed=seed, duration=8.0, measurements=(),
+                                      expect={"exit": "running"})
             assert record.verdict == "PASS"
 
 Options (group "sra-hil"; each has an environment variable; the option wins over the
@@ -345,6 +346,10 @@ def _with_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
         raise TypeError(f"hil_run_scenario: unknown override(s) {', '.join(unknown)}; "
                         f"expected {', '.join(RUN_KEYWORDS)}, a Scenario field or a "
                         f"bench field ({', '.join(sorted(bench))})")
+    if isinstance(overrides.get("expect"), dict):  # expect={"exit": "running"}, checked
+        from hil.scenario.controller_outcome import Expectation
+
+        overrides = {**overrides, "expect": Expectation.from_mapping(overrides["expect"])}
     bench_changes = {k: v for k, v in overrides.items() if k in bench and k not in top}
     if bench_changes:
         scenario = dataclasses.replace(

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TextIO
 
 from hil.scenario import RunRecord, Scenario, load_record
+from hil.scenario.controller_outcome import OUTCOME
 from hil.scenario.measurements import format_limits
 from hil.scenario.record import RECORD_FILE
 
@@ -369,7 +370,7 @@ def run_summary(record: RunRecord) -> str:
         lines.append(table(("measurement", "value", "unit", "limits", "verdict"), rows,
                            indent="  "))
         lines += [f"  {m.name}: {m.note}" for m in record.measurements
-                  if m.note and m.verdict != "PASS"]
+                  if m.note and (m.verdict != "PASS" or m.name == OUTCOME)]
     else:
         lines.append("  no measurements")
     lines.append(f"  verdict:  {record.verdict}")

@@ -83,14 +83,14 @@ class Expectation:
     exit: int | str = 0
     trip: tuple[str, ...] = ()
     reason: str | None = None
-    docking: str | None = "done"
+    docking: str | None = None
 
     @classmethod
     def default(cls, stop_on: str) -> Expectation:
         """Docking done when the controller ends the run, still running when the bench does."""
         if stop_on == "controller_exit":
             return cls(exit=0, docking="done")
-        return cls(exit="running", docking=None)
+        return cls(exit="running")
 
     @classmethod
     def from_mapping(cls, value: Any, path: str = "expect") -> Expectation:
@@ -298,7 +298,8 @@ def judge(expect: Expectation, seen: SeenOutcome) -> MeasurementResult:
         return result("ERROR", f"the controller never reached its control phase: {said}")
     if seen.died:
         at = "" if seen.t is None else f" at t = {seen.t:g} s (bench time)"
-        return result("ERROR", f"the controller died{at}: {seen.died}; {said}")
+        return result("ERROR", f"the controller died{at}: {seen.died} (exit "
+                               f"{seen.exit_code}); expected {expect.describe()}")
     wrong = _mismatch(expect, seen)
     if wrong:
         return result("FAIL", f"{said} ({wrong})")

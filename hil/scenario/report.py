@@ -6,6 +6,8 @@ records, series and bus logs it names are linked by paths relative to the HTML f
 The JUnit file is what CI shows: one testcase per scenario in testsuite ``hil.accept``,
 a ``<failure>`` for any verdict but PASS (its ``type`` is the verdict) listing the failing
 measurements, and a ``<property>`` per measurement (``value unit [low, high] verdict``).
+The controller's outcome is the ``controller_outcome`` row of every one of them
+(hil/scenario/controller_outcome.py), its note naming the expected and the seen exit.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ __all__ = ["SUITE_NAME", "suite_outcome", "write_html", "write_junit", "write_su
 
 SUITE_NAME = "hil.accept"
 Run = tuple[RunRecord, str | os.PathLike[str] | None]
-_COLOURS = {"PASS": "#1a7f37", "FAIL": "#cf222e", "ERROR": "#bc4c00", "ABORTED": "#6e7781"}
+_COLOURS = {"PASS": "#1a7f37", "FAIL": "#cf222e", "ERROR": "#bc4c00", "ABORTED": "#6e7781",
+            "CUT": "#6e7781"}
 
 
 def suite_outcome(records: Sequence[RunRecord]) -> str:
@@ -112,6 +115,8 @@ def write_summary_json(path: str | os.PathLike[str], runs: Sequence[Run]) -> Pat
             "verdict": record.verdict,
             "measurements": [m.to_dict() for m in record.measurements],
             "notes": list(record.notes),
+            "controller": {"exit_code": record.controller.exit_code,
+                           "outcome": record.controller.outcome},
             "record": _relative(record.location and record.location / RECORD_FILE,
                                 out.parent),
             "plot": _relative(Path(png) if png is not None else None, out.parent),

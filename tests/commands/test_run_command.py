@@ -125,6 +125,18 @@ def test_bad_key_is_exit_2_naming_file_and_key(
     assert fake_bench.calls == []  # validated before any bench starts
 
 
+def test_a_bad_expected_outcome_is_exit_2_before_any_bench_starts(
+        fake_bench: Any, make_scenario: Callable[..., Path],
+        capsys: pytest.CaptureFixture[str]) -> None:
+    good = make_scenario("good")
+    bad = make_scenario("bad", "expect: {exit: 4, trip: [ft_stal]}\n")
+    assert main(["run", str(good), str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"hil run: error: {bad}: expect.trip[0]: expected one of ")
+    assert "ft_stale" in err and err.count("\n") == 1  # one line, no traceback
+    assert fake_bench.calls == []
+
+
 def test_ctrl_c_is_exit_130_and_says_where_the_record_is(
         fake_bench: Any, make_scenario: Callable[..., Path], tmp_path: Path,
         capsys: pytest.CaptureFixture[str]) -> None:
@@ -176,11 +188,13 @@ def test_progress_redraws_one_line_on_a_terminal() -> None:
 
 
 def test_real_bench_end_to_end(tmp_path: Path) -> None:
-    """A 6 s lockstep docking start on the real bench, as a user types it."""
+    """A 6 s lockstep docking start on the real bench, as a user types it (the controller
+    still docking when the bench ends the run: the outcome expected is ``running``)."""
     path = tmp_path / "peak.yaml"
     path.write_text(
         "name: e2e_peak\n"
         "bench: {plant: fig8_bench, duration: 6.0}\n"
+        "expect: {exit: running}\n"
         "measurements:\n"
         "  - {name: peak, kind: max, signal: contact_fz, window: {from: start, to: end},\n"
         "     unit: N, limits: {high: 1200.0}}\n", encoding="utf-8")

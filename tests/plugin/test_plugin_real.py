@@ -1,8 +1,9 @@
 """One real bench run through the plugin's fixture: the wiring the fake-runner tests skip.
 
 fig8_paper cut to 8 s of bench time and without measurements (~7 s of wall clock): the
-controller boots, the control phase runs, and the record, series and bus logs appear in
-the test's directory. And the bench fixture serving the arm to a test's own controller.
+controller boots, the control phase runs (the controller still docking when the bench ends
+the run: the outcome expected is ``running``), and the record, series and bus logs appear
+in the test's directory. And the bench fixture serving the arm to a test's own controller.
 """
 
 from __future__ import annotations
@@ -25,10 +26,11 @@ def test_short_fig8_run_through_the_fixture(hil_run_scenario: ScenarioRunner,
     scenario = load_scenario("fig8_paper")
     scenario = dataclasses.replace(
         scenario, bench=dataclasses.replace(scenario.bench, duration=8.0), measurements=())
-    record = hil_run_scenario(scenario)
-    # run_scenario: no bench errors and some rows → outcome([]), which is PASS for no results.
+    record = hil_run_scenario(scenario, expect={"exit": "running"})
+    # run_scenario: no bench errors, some rows, the controller stopped cleanly by the bench.
     assert record.verdict == "PASS", verdict_summary(record)
-    assert record.measurements == []
+    assert [m.name for m in record.measurements] == ["controller_outcome"]
+    assert record.controller.exit_code == 130  # its clean stop on the bench's SIGTERM
     assert record.location == tmp_path / "fig8_paper"
     series = Series.from_csv(record.path(record.series_path))  # type: ignore[arg-type]
     assert len(series) > 100  # one row per 50 ms SYNC of the 8 s control phase

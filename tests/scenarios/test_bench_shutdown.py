@@ -20,14 +20,17 @@ import pytest
 from hil.bench.placement import CpuPlacement
 from hil.bench.session import run_scenario
 from hil.scenario import Scenario, load_record, load_scenario
+from hil.scenario.controller_outcome import Expectation
 from tests.processes import live_children
 
 pytestmark = pytest.mark.xdist_group("bench")
 
 
 def _short(**bench: object) -> Scenario:
+    """fig8_paper without measurements, cut short: the controller is still running when the
+    bench ends the run (the outcome expected is ``running``)."""
     scenario = load_scenario("fig8_paper")
-    return dataclasses.replace(scenario, measurements=(),
+    return dataclasses.replace(scenario, measurements=(), expect=Expectation(exit="running"),
                                bench=dataclasses.replace(scenario.bench, **bench))
 
 

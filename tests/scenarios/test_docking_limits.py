@@ -21,7 +21,7 @@ from __future__ import annotations
 import pytest
 
 from hil.pytest_plugin import verdict_summary
-from hil.scenario import RunRecord
+from hil.scenario import RunRecord, load_scenario
 from hil.scenario.measurements import results_by_name
 
 # One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
@@ -46,6 +46,8 @@ def test_fig8_paper_law_meets_the_force_limits(hil_record: RunRecord) -> None:
     assert _value(hil_record, "post_seat_settling") <= 25.0
     assert _value(hil_record, "peak_force") < 1200.0
     assert hil_record.controller.exit_code == 0  # docking done
+    outcome = results_by_name(hil_record.measurements)["controller_outcome"]
+    assert outcome.verdict == "PASS" and "sequence state done" in outcome.note
 
 
 @pytest.mark.hil_slow
@@ -89,3 +91,10 @@ def test_every_fault_ends_in_a_safe_stop_within_its_bound(hil_run_scenario, scen
     assert result.value <= result.high
     assert _value(record, "force_after_stop") < 800.0
     assert record.controller.exit_code == FAULTS[scenario]
+    # the trip (or abort) is what the scenario expects, so it is judged, and passes
+    expected = load_scenario(scenario).expectation
+    assert expected.exit == FAULTS[scenario]
+    outcome = results_by_name(record.measurements)["controller_outcome"]
+    assert outcome.verdict == "PASS", outcome.note
+    if expected.trip:
+        assert record.controller.outcome["trips"][0] in expected.trip
