@@ -47,10 +47,11 @@ PLOT_FILE = "plot.png"  # what run_scenario draws into the run directory
 
 EXIT_CODES_EPILOG = """\
 exit codes:
-  0    PASS: every measurement within its limits
-  1    FAIL: a measurement outside its limits
+  0    PASS: every measurement within its limits, the controller's outcome the expected
+  1    FAIL: a measurement outside its limits, or another controller outcome (expect:)
   2    usage error, or a bad scenario/suite file (the message names file and key)
-  3    ERROR: the bench could not judge (a run error, a measurement it could not compute)
+  3    ERROR: the bench could not judge (a run error, a measurement it could not compute,
+       a controller that died: its cut windows are CUT)
   4    ABORTED: the bench was interrupted while it ran; later runs are not started
   130  interrupted (Ctrl-C) outside the bench; what ran is still written
 several runs fold as FAIL over ABORTED over ERROR over PASS."""
