@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from hil.scenario import RunRecord, Scenario, load_record
+from hil.scenario import MeasurementResult, RunRecord, Scenario, load_record
 from hil.scenario.controller_outcome import OUTCOME
 from hil.scenario.measurements import format_limits
 from hil.scenario.record import RECORD_FILE
@@ -391,9 +391,24 @@ def run_summary(record: RunRecord) -> str:
     return "\n".join(lines)
 
 
+def _outcome_cell(record: RunRecord, m: MeasurementResult) -> str:
+    """``controller_outcome: exit 4 ft_stale, expected 0``: seen against expected, short."""
+    seen = "none" if m.value is None else f"{m.value:g}"
+    trips = record.controller.outcome.get("trips") or []
+    if trips:
+        seen += f" {trips[0]}"
+    expect = record.scenario.get("expect") or {}
+    expected = "running" if expect.get("exit") == "running" else (
+        "?" if m.low is None else f"{m.low:g}")
+    text = f"{m.name}: exit {seen}, expected {expected}"
+    return text if m.verdict == "FAIL" else f"{text} ({m.verdict})"
+
+
 def failing_summary(record: RunRecord) -> str:
-    """The measurements that did not pass (or the first note when none is to blame)."""
-    names = [m.name if m.verdict == "FAIL" else f"{m.name} ({m.verdict})"
+    """The measurements that did not pass (or the first note when none is to blame); the
+    controller's outcome as seen against expected."""
+    names = [_outcome_cell(record, m) if m.name == OUTCOME
+             else m.name if m.verdict == "FAIL" else f"{m.name} ({m.verdict})"
              for m in record.measurements if m.verdict != "PASS"]
     if names:
         return ", ".join(names)

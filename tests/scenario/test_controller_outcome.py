@@ -14,7 +14,7 @@ import pytest
 
 from controller.control.safety import TripReason
 from controller.runtime.run import ExitCode
-from hil.commands.scenario_output import run_summary
+from hil.commands.scenario_output import run_summary, suite_table
 from hil.scenario import (
     EventLog,
     MeasurementResult,
@@ -287,6 +287,8 @@ def test_the_outcome_row_is_in_the_table_record_summary_junit_and_html(tmp_path:
     assert stored["controller"]["outcome"]["trips"] == ["ft_stale"]
     assert RunRecord.from_dict(stored).controller.outcome == record.controller.outcome
 
+    record.scenario["expect"] = {"exit": 0, "docking": "done"}
+    assert "  controller_outcome: exit 4 ft_stale, expected 0  " in suite_table([record])
     table = run_summary(record)
     assert re.search(r"\n  controller_outcome +4 +exit code +\[0, 0\] +FAIL\n", table)
     assert f"  controller_outcome: {note}" in table
