@@ -99,7 +99,7 @@ class Expectation:
         c.known_keys(data, path, ("exit", "trip", "reason", "docking"), ("exit",))
         code = data["exit"]
         where = c.join(path, "exit")
-        if isinstance(code, bool) or code not in EXPECTABLE:
+        if isinstance(code, bool) or not isinstance(code, int | str) or code not in EXPECTABLE:
             raise FieldError(where, "expected 0 (done), 1 (aborted), 4 (safety_trip) or "
                                     f"running, got {c.show(code)}; the controller's other "
                                     "exits (2, 3, 5, 130, signals) make a run ERROR")

@@ -5,12 +5,15 @@ tests/scenarios/test_controller_outcome_runs.py)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from controller.control.safety import TripReason
 from controller.runtime.run import ExitCode
@@ -21,6 +24,7 @@ from hil.scenario import (
     MeasurementSpec,
     RunRecord,
     ScenarioError,
+    controller_outcome,
     load_scenario,
     outcome,
 )
@@ -29,6 +33,7 @@ from hil.scenario.controller_outcome import (
     OUTCOME,
     TRIP_REASONS,
     Expectation,
+    SeenOutcome,
     cut_windows,
     judge,
     read_cycle_log,
@@ -66,6 +71,9 @@ def _load(tmp_path: Path, extra: str) -> object:
                             "running, got 3"),
     ("expect: {exit: true}\n", "expect.exit: expected 0 (done)"),
     ("expect: {exit: '0'}\n", "expect.exit: expected 0 (done)"),
+    ("expect: {exit: 4.0}\n", "expect.exit: expected 0 (done)"),
+    ("expect: {exit: [4]}\n", "expect.exit: expected 0 (done)"),
+    ("expect: {exit: Running}\n", "expect.exit: expected 0 (done)"),
     ("expect: {exit: 0, trips: [emcy]}\n", "expect.trips: unknown key; expected one of exit, "
                                            "trip, reason, docking"),
     ("expect: {exit: 4, trip: [ft_stal]}\n", "expect.trip[0]: expected one of contact_force"),
@@ -303,3 +311,47 @@ def test_the_outcome_row_is_in_the_table_record_summary_junit_and_html(tmp_path:
     assert note in (failure.text or "")
     page = write_html(tmp_path / "report.html", runs).read_text()
     assert "controller_outcome" in page and "seen exit 4 (safety_trip: ft_stale" in page
+
+
+# ====================================================================== properties
+
+_EXPECTATIONS = st.sampled_from([0, 1, 4, "running"]).flatmap(lambda code: st.builds(
+    Expectation,
+    exit=st.just(code),
+    trip=st.lists(st.sampled_from(TRIP_REASONS), min_size=1, max_size=3).map(tuple)
+    if code == 4 else st.just(()),
+    reason=st.none() | st.sampled_from(["rebooted", "docking done", "SIGTERM"]),
+    docking=st.sampled_from([None, "done"]) if code == 0 else st.just(None),
+))
+
+
+@st.composite
+def _seen(draw: st.DrawFn) -> SeenOutcome:
+    code = draw(st.sampled_from([-15, -9, 0, 1, 2, 3, 4, 5, 77, 130]))
+    end = draw(st.none() | st.fixed_dictionaries({
+        "event": st.just("end"), "exit_code": st.just(code),
+        "reason": st.sampled_from(["docking done", "node x rebooted", "interrupted by SIGTERM"]),
+        "state": st.sampled_from(["done", "aborted", "tighten"])}))
+    trips = tuple(draw(st.lists(st.sampled_from(TRIP_REASONS), max_size=2, unique=True)))
+    seen = SeenOutcome(code, draw(st.booleans()), draw(st.booleans()), 12.5, end, trips,
+                       "", draw(st.booleans()))
+    return dataclasses.replace(seen, died=controller_outcome._death(seen))
+
+
+@given(_EXPECTATIONS)
+def test_an_expectation_reads_back_from_its_record_form(expect: Expectation) -> None:
+    assert Expectation.from_mapping(expect.to_mapping()) == expect
+
+
+@given(_EXPECTATIONS, _seen())
+def test_only_the_expected_exit_of_a_live_controller_passes(expect: Expectation,
+                                                            seen: SeenOutcome) -> None:
+    verdict = judge(expect, seen).verdict
+    assert (verdict == "ERROR") == (not seen.started or bool(seen.died))
+    if verdict == "PASS":
+        if expect.exit == "running":
+            assert seen.stopped_by_bench and seen.exit_code in (130, -15)
+        else:
+            assert not seen.stopped_by_bench and seen.exit_code == expect.exit
+        assert not expect.trip or seen.trips[0] in expect.trip
+        assert expect.docking is None or (seen.end is not None and seen.end["state"] == "done")
