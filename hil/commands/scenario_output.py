@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from hil.scenario import RunRecord, Scenario, load_record
+from hil.scenario import MeasurementResult, RunRecord, Scenario, load_record
+from hil.scenario.controller_outcome import OUTCOME
 from hil.scenario.measurements import format_limits
 from hil.scenario.record import RECORD_FILE
 
@@ -46,10 +47,11 @@ PLOT_FILE = "plot.png"  # what run_scenario draws into the run directory
 
 EXIT_CODES_EPILOG = """\
 exit codes:
-  0    PASS: every measurement within its limits
-  1    FAIL: a measurement outside its limits
+  0    PASS: every measurement within its limits, the controller's outcome the expected
+  1    FAIL: a measurement outside its limits, or another controller outcome (expect:)
   2    usage error, or a bad scenario/suite file (the message names file and key)
-  3    ERROR: the bench could not judge (a run error, a measurement it could not compute)
+  3    ERROR: the bench could not judge (a run error, a measurement it could not compute,
+       a controller that died: its cut windows are CUT)
   4    ABORTED: the bench was interrupted while it ran; later runs are not started
   130  interrupted (Ctrl-C) outside the bench; what ran is still written
 several runs fold as FAIL over ABORTED over ERROR over PASS."""
@@ -401,7 +403,7 @@ def run_summary(record: RunRecord) -> str:
         lines.append(table(("measurement", "value", "unit", "limits", "verdict"), rows,
                            indent="  "))
         lines += [f"  {m.name}: {m.note}" for m in record.measurements
-                  if m.note and m.verdict != "PASS"]
+                  if m.note and (m.verdict != "PASS" or m.name == OUTCOME)]
     else:
         lines.append("  no measurements")
     lines.append(f"  verdict:  {record.verdict}")
@@ -422,9 +424,24 @@ def run_summary(record: RunRecord) -> str:
     return "\n".join(lines)
 
 
+def _outcome_cell(record: RunRecord, m: MeasurementResult) -> str:
+    """``controller_outcome: exit 4 ft_stale, expected 0``: seen against expected, short."""
+    seen = "none" if m.value is None else f"{m.value:g}"
+    trips = record.controller.outcome.get("trips") or []
+    if trips:
+        seen += f" {trips[0]}"
+    expect = record.scenario.get("expect") or {}
+    expected = "running" if expect.get("exit") == "running" else (
+        "?" if m.low is None else f"{m.low:g}")
+    text = f"{m.name}: exit {seen}, expected {expected}"
+    return text if m.verdict == "FAIL" else f"{text} ({m.verdict})"
+
+
 def failing_summary(record: RunRecord) -> str:
-    """The measurements that did not pass (or the first note when none is to blame)."""
-    names = [m.name if m.verdict == "FAIL" else f"{m.name} ({m.verdict})"
+    """The measurements that did not pass (or the first note when none is to blame); the
+    controller's outcome as seen against expected."""
+    names = [_outcome_cell(record, m) if m.name == OUTCOME
+             else m.name if m.verdict == "FAIL" else f"{m.name} ({m.verdict})"
              for m in record.measurements if m.verdict != "PASS"]
     if names:
         return ", ".join(names)

@@ -20,6 +20,7 @@ import pytest
 
 from hil.commands import scenario_output as out
 from hil.scenario import RunRecord
+from hil.scenario.measurements import results_by_name
 from hil.scenario.spec import load_scenario, parse_scenario, thaw
 from hil.scenario.sweep_figures import SWEEP_SUFFIX
 
@@ -47,7 +48,7 @@ def test_the_paper_law_starts_ringing_where_the_linear_model_says(tmp_path: Path
     assert onset.value == pytest.approx(62.83e3, rel=0.15)
     tau_eff = B * math.pi / (2.0 * onset.value)
     assert 2.0 <= tau_eff <= 2.0 + 3 * PERIOD, tau_eff
-    growth = [r.measurements[0].value for r in children]
+    growth = [results_by_name(r.measurements)["swing_growth"].value for r in children]
     assert growth[0] < 0.0 < growth[-1]  # 50 N/mm dies out, 70 N/mm grows
 
 
@@ -55,6 +56,8 @@ def test_the_paper_law_starts_ringing_where_the_linear_model_says(tmp_path: Path
 def test_a_longer_delay_moves_the_onset_out_of_the_band(tmp_path: Path) -> None:
     data = thaw(load_scenario("stability_paper").to_mapping())
     data["bench"]["queue_depth"] = 59  # 3 s loop: 59 queue cycles + 1
+    data["bench"]["duration"] = 120.0
+    data["controller"]["overrides"]["docking"]["settle_time"] = 60.0  # 12 s periods now
     data["sweep"]["values"] = [35.0e3, 40.0e3, 45.0e3, 50.0e3]
     scenario = parse_scenario(data, source=load_scenario("stability_paper").source)
     _, sweep = _sweep(scenario, tmp_path)

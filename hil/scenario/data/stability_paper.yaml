@@ -3,9 +3,9 @@ name: stability_paper
 description: >
   Paper law (Z: pure damper B 80 N*s/mm) behind the 2 s loop, against a latched seat of
   stiffness k (stability_bench: 30 mm start, 1 mm/s pull-in, so the first post-seat swing
-  k*v*tau stays near 130 N and the growth is seen for several periods before the 800 N
-  force limit). After the latch the loop is F' = -(k/B)*F(t - tau): stable while
-  k*tau/B < pi/2, i.e. k < k_crit = B*pi/(2*tau) = 62.8 N/mm at tau = 2 s (SPEC's
+  k*v*tau stays near 130 N and 30 s (four periods) of growth stay under the 800 N force
+  limit up to 70 N/mm: every run ends with the docking done). After the latch the loop
+  is F' = -(k/B)*F(t - tau): stable while k*tau/B < pi/2, i.e. k < k_crit = B*pi/(2*tau) = 62.8 N/mm at tau = 2 s (SPEC's
   B_crit = 0.64*k*tau read for k), ringing at the onset with period 4*tau = 8 s. Each run
   measures the growth rate of the post-seat swing's envelope (< 0 dies out, > 0 grows);
   the sweep's figure ringing_onset is the stiffness at which it crosses 0, interpolated
@@ -16,11 +16,11 @@ description: >
   "The loop delay").
 bench:
   plant: stability_bench
-  duration: 110.0
+  duration: 80.0
 controller:
   overrides:
     control: {law: paper}
-    docking: {settle_time: 60.0}   # watch the post-seat loop for 60 s (7 periods)
+    docking: {settle_time: 30.0}   # watch the post-seat loop for 30 s (~4 periods)
 stop: {on: controller_exit}
 measurements:
   - name: swing_growth
