@@ -123,6 +123,8 @@ class ImprovedParameters:
     latched_impedance: ImpedanceParameters
     smith_predictor: bool
     environment_stiffness: tuple[float, ...]  # k̂ per axis (N/m, N·m/rad), Smith model
+    approach_speed: float = 0.05  # m/s: the feed-forward's speed short of the seat band
+    crawl_speed: float | None = None  # m/s inside the seat band; None: derived (control.md)
 
 
 @dataclass(frozen=True)
@@ -161,8 +163,8 @@ class CaptureConfig:
 
 @dataclass(frozen=True)
 class LatchConfig:
-    travel_tolerance: float  # m: pull-in within this of the seat travel ...
-    force: float  # N: ... with |F_z| at or below this ...
+    travel_tolerance: float  # m: the seat band's margin beyond docking.seat_tolerance ...
+    push_force: float  # N: ... the pull-in inside the band and the seat pushing F_z ≤ −this ...
     cycles: int  # ... for this many consecutive cycles is the latch
     timeout: float  # s in the tighten state before the sequence aborts
 
@@ -174,11 +176,19 @@ class DockingConfig:
     approach_tolerance: float  # rad: measured joints this close to the goal end the approach
     lever_arm_initial: float  # L0, m: sensor to contact point at the start of tightening
     tighten_speed: float  # v, m/s
-    seat_travel: float  # m: pull-in from capture to seated
+    seat_travel: float  # m: nominal pull-in from capture to seated (nominal geometry)
     tighten_delay: float  # s from the capture event to the start of the pull-in
     capture: CaptureConfig
     latch: LatchConfig
     settle_time: float  # s from latch to done
+    seat_tolerance: float = 0.01  # m: the true seat lies within ± this of seat_travel
+    tighten_speed_tolerance: float = 0.25  # fraction: the true speed is v·(1 ± this)
+
+    @property
+    def seat_band(self) -> tuple[float, float]:
+        """The pull-in travels (m) where the seat may be: seat_travel ± (tolerance + margin)."""
+        half = self.seat_tolerance + self.latch.travel_tolerance
+        return self.seat_travel - half, self.seat_travel + half
 
     @property
     def lever_arm_seated(self) -> float:
@@ -189,6 +199,11 @@ class DockingConfig:
 @dataclass(frozen=True)
 class DelaysConfig:
     communication: float  # s: the estimated command-to-motion delay (the Maestro queue)
+    communication_tolerance: float = 1.0  # s: the true delay lies within ± this of it
+
+    @property
+    def communication_max(self) -> float:
+        return self.communication + self.communication_tolerance
 
 
 @dataclass(frozen=True)
@@ -551,8 +566,11 @@ def _parse_control(top: Mapping[str, Any], source: str) -> ControlConfig:
             "latched_impedance",
             "smith_predictor",
             "environment_stiffness",
+            "approach_speed",
+            "crawl_speed",
         ),
     )
+    crawl = _get(improved, "crawl_speed", iwhere, None)
     return ControlConfig(
         law=law,
         force_reference=force_reference,
@@ -571,6 +589,11 @@ def _parse_control(top: Mapping[str, Any], source: str) -> ControlConfig:
                 AXIS_COUNT,
                 minimum=0.0,
             ),
+            approach_speed=_number(
+                improved, "approach_speed", iwhere, minimum=0.0, exclusive_minimum=True,
+                default=0.05,
+            ),
+            crawl_speed=None if crawl is None else _positive(improved, "crawl_speed", iwhere),
         ),
     )
 
@@ -635,6 +658,8 @@ def _parse_docking(top: Mapping[str, Any], source: str, arm: ArmModel) -> Dockin
             "lever_arm_initial",
             "tighten_speed",
             "seat_travel",
+            "seat_tolerance",
+            "tighten_speed_tolerance",
             "tighten_delay",
             "capture",
             "latch",
@@ -659,7 +684,7 @@ def _parse_docking(top: Mapping[str, Any], source: str, arm: ArmModel) -> Dockin
         )
     capture, cwhere = _section(docking, "capture", where, ("force", "cycles", "timeout"))
     latch, lwhere = _section(
-        docking, "latch", where, ("travel_tolerance", "force", "cycles", "timeout")
+        docking, "latch", where, ("travel_tolerance", "push_force", "cycles", "timeout")
     )
     return DockingConfig(
         pre_dock_joints=pre_dock,
@@ -678,11 +703,15 @@ def _parse_docking(top: Mapping[str, Any], source: str, arm: ArmModel) -> Dockin
         ),
         latch=LatchConfig(
             travel_tolerance=_number(latch, "travel_tolerance", lwhere, minimum=0.0),
-            force=_positive(latch, "force", lwhere),
+            push_force=_positive(latch, "push_force", lwhere),
             cycles=_integer(latch, "cycles", lwhere, 1, 10_000),
             timeout=_positive(latch, "timeout", lwhere),
         ),
         settle_time=_number(docking, "settle_time", where, minimum=0.0),
+        seat_tolerance=_number(docking, "seat_tolerance", where, minimum=0.0, default=0.01),
+        tighten_speed_tolerance=_number(
+            docking, "tighten_speed_tolerance", where, minimum=0.0, maximum=0.9, default=0.25
+        ),
     )
 
 
@@ -753,7 +782,9 @@ def parse_config(document: Any, source: str, base_dir: str | Path) -> Controller
         reading=_choice(ft, "reading", fwhere, READINGS),
     )
 
-    delays, dwhere = _section(top, "delays", f"{source}: ", ("communication",))
+    delays, dwhere = _section(
+        top, "delays", f"{source}: ", ("communication", "communication_tolerance")
+    )
     timeouts, twhere = _section(
         top,
         "timeouts",
@@ -801,7 +832,12 @@ def parse_config(document: Any, source: str, base_dir: str | Path) -> Controller
         ft=ft_config,
         limits=_parse_limits(top, source, arm, period),
         docking=_parse_docking(top, source, arm),
-        delays=DelaysConfig(communication=_number(delays, "communication", dwhere, minimum=0.0)),
+        delays=DelaysConfig(
+            communication=_number(delays, "communication", dwhere, minimum=0.0),
+            communication_tolerance=_number(
+                delays, "communication_tolerance", dwhere, minimum=0.0, default=1.0
+            ),
+        ),
         timeouts=timeouts_config,
         watch=watch_config,
     )

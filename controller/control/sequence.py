@@ -16,8 +16,12 @@ What moves it on, from what the bus provides (docs/control.md):
   corrected contact force along the docking axis. Its time is the first cycle of that
   run; the pull-in is taken to start tighten_delay later (t_start, for the improved law's
   feed-forward and for L = L0 − v·(t − t_start)). Time-out: capture.timeout.
-* tighten → latched: the pull-in travel within latch.travel_tolerance of the seat travel
-  and |F_z| ≤ latch.force, for latch.cycles consecutive cycles. The travel is
+* tighten → latched: the pull-in travel inside the seat band (the nominal seat travel
+  less seat_tolerance + latch.travel_tolerance, or farther) and the seat pushing back,
+  F_z ≤ −latch.push_force, for latch.cycles consecutive cycles. A cable only pulls, so a
+  push is the seat; with the mechanism latching at the seat face (the plants' latch_depth
+  0) the push comes after the latch, never before, whatever the cable does (slack or
+  taut: a travel and a low force cannot tell approaching from seated). The travel is
   seat_travel − gap when a gap is measured, else the measured tool displacement along
   the docking axis since capture (FK of the measured joints), else the estimate
   v·(t − t_start). Time-out: latch.timeout.
@@ -180,7 +184,9 @@ class DockingSequence:
         return SequenceOutput(
             state=self.state,
             events=ControlEvents(
-                tighten_start=self.tighten_start, latched=self.latch_time is not None
+                tighten_start=self.tighten_start,
+                latched=self.latch_time is not None,
+                measured_travel=pull_in,
             ),
             impedance_active=self.state in IMPEDANCE_STATES,
             start_bias_capture=bias,
@@ -213,17 +219,17 @@ class DockingSequence:
             self._step_capture(inputs)
         elif state is State.TIGHTEN:
             pull_in = self._pull_in(inputs)
-            near = pull_in >= d.seat_travel - d.latch.travel_tolerance
-            quiet = abs(inputs.contact_force_z) <= d.latch.force
-            self._latch_run = self._latch_run + 1 if (near and quiet) else 0
+            near = pull_in >= d.seat_band[0]
+            pushed = inputs.contact_force_z <= -d.latch.push_force
+            self._latch_run = self._latch_run + 1 if (near and pushed) else 0
             if self._latch_run >= d.latch.cycles:
                 self.latch_time = t
                 self._go(
                     State.LATCHED,
                     cycle,
                     t,
-                    f"seated: pull-in {pull_in:.4f} m, |F_z| {abs(inputs.contact_force_z):.1f} N "
-                    f"for {d.latch.cycles} cycles",
+                    f"seated: pull-in {pull_in:.4f} m, the seat pushing F_z "
+                    f"{inputs.contact_force_z:.1f} N for {d.latch.cycles} cycles",
                 )
             elif t - self._entered > d.latch.timeout:
                 self.abort(

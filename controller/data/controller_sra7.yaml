@@ -62,9 +62,15 @@ control:
     damping: [8.0e+4, 8.0e+4, 8.0e+4, 2.0e+4, 2.0e+4, 2.0e+4]
     stiffness: [1.0e+6, 1.0e+6, 0.0, 2.5e+5, 2.5e+5, 2.5e+5]
   improved:
-    feed_forward: true       # move at the known tightening speed, one delay early
-    seat_limit: true         # never command pull-in travel past docking.seat_travel
-    latch_switch: true       # on latch: hold the pose reached, switch to latched_impedance
+    # What the law knows is nominal (docs/control.md "The improved law off-nominal"): the
+    # seat within docking.seat_tolerance, the speed within tighten_speed_tolerance, the delay
+    # within delays.communication_tolerance.
+    feed_forward: true       # lead the reel: approach_speed to the seat band, then crawl
+    seat_limit: true         # never command pull-in travel past the seat band's far end
+    latch_switch: true       # on latch: hold the travel measured there, latched_impedance
+    approach_speed: 0.05     # m/s up to the seat band (0.44 mrad per cycle on joint 5)
+    crawl_speed: null        # m/s in the band; null: the slowest that stays ahead of the
+                             # fastest reel with the longest delay (docs/control.md)
     # After latch the arm and adapter are one body: a spring K on every axis with
     # B^2 >= 2*K*M keeps |k_env / (M s^2 + B s + K)| < 1 for any k_env < K, so the loop
     # is stable whatever the delay (small-gain argument, docs/control.md).
@@ -104,22 +110,26 @@ docking:
   approach_tolerance: 0.001  # rad
   lever_arm_initial: 0.70    # L0 (m): end effector 0.5 m + 200 mm above the adapter (Fig. 8)
   tighten_speed: 0.004       # v: 4 mm/s
-  seat_travel: 0.20          # m of pull-in from capture to latched (Fig. 8: 200 mm; include
-                             # any depth the latch needs past the seat face)
+  seat_travel: 0.20          # m: NOMINAL pull-in from capture to latched (Fig. 8: 200 mm;
+                             # include any depth the latch needs past the seat face) ...
+  seat_tolerance: 0.010      # m: ... the true seat lies within +-10 mm of it
+  tighten_speed_tolerance: 0.25  # the true pull-in speed lies within v*(1 +- 0.25)
   tighten_delay: 0.0         # s from the capture event to the start of the pull-in
   capture:
     force: 30.0              # N of |F_z| ...
     cycles: 3                # ... for 3 consecutive cycles
     timeout: 120.0           # s
   latch:
-    travel_tolerance: 0.002  # m: pull-in within 2 mm of seat_travel ...
-    force: 150.0             # N: ... with |F_z| at or below 150 N ...
+    travel_tolerance: 0.0005 # m: measured pull-in inside seat_travel +- (seat_tolerance + 0.5 mm)
+    push_force: 2.0          # N: ... and the seat pushing back, F_z <= -2 N (3.3 sigma of the
+                             # sensor's 0.6 N noise; a cable only pulls) ...
     cycles: 3                # ... for 3 consecutive cycles
     timeout: 120.0           # s in tighten (the pull-in itself takes 50 s)
   settle_time: 5.0           # s from latch to done
 
 delays:
-  communication: 2.0         # s: the Maestro queue (0x2000 = 40 cycles of 50 ms)
+  communication: 2.0         # s: the Maestro queue (0x2000 = 40 cycles of 50 ms), nominal
+  communication_tolerance: 1.0  # s: the true delay lies within 1-3 s
 
 timeouts:
   boot: 5.0                  # s per node from reset to configured

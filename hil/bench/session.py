@@ -7,9 +7,10 @@ Ctrl-C still leaves record.json, the bus logs and the controller's logs in the d
 What the scenario does not say is derived from the plant file (docs/harness.md): the
 drives start at its start pose, which is also the controller's pre-dock pose (the paper's
 runs start at the pre-dock pose); the controller's docking numbers (L0 = effector length +
-start height, v, seat travel = start height, delay estimate = queue depth × period) and
-the Maestro queue depth (comm_delay_s / period) follow the plant's set-up. The scenario's
-controller overrides come last.
+start height, v, seat travel = start height, delay estimate = comm_delay_s) follow the
+plant file's nominal set-up, not the scenario's plant overrides or queue depth (the
+as-built truth a real controller does not know); the Maestro queue depth is the
+scenario's or comm_delay_s / period. The scenario's controller overrides come last.
 """
 
 from __future__ import annotations
@@ -49,18 +50,24 @@ from hil.topology import Topology, load_topology
 Progress = Callable[[str], None]
 
 
-def plant_controller_overrides(ref: ReferenceRun, docking: DockingParameters,
-                               queue_depth: int, period_s: float) -> dict[str, Any]:
-    """The controller settings a plant set-up implies (module docstring)."""
+def plant_controller_overrides(ref: ReferenceRun, period_s: float) -> dict[str, Any]:
+    """The controller settings the plant's NOMINAL set-up implies (module docstring).
+
+    Nominal: the reference plant file as written, before the scenario's plant overrides
+    and queue depth, which stand for the as-built, off-nominal truth the controller is not
+    told (docs/control.md "The improved law off-nominal"): a real controller knows the
+    design geometry, speed and delay with their tolerances, not the bench's exact values.
+    """
+    nominal = ref.docking
     return {
         "sync": {"period": period_s},
         "docking": {
             "pre_dock_joints": [float(a) for a in ref.start_joint_angles],
-            "lever_arm_initial": docking.effector_length + ref.start_height,
-            "tighten_speed": docking.tighten_speed,
-            "seat_travel": ref.start_height + docking.latch_depth,
+            "lever_arm_initial": nominal.effector_length + ref.start_height,
+            "tighten_speed": nominal.tighten_speed,
+            "seat_travel": ref.start_height + nominal.latch_depth,
         },
-        "delays": {"communication": queue_depth * period_s},
+        "delays": {"communication": round(ref.comm_delay_s / period_s) * period_s},
     }
 
 
@@ -99,7 +106,7 @@ def build_settings(scenario: Scenario, directory: Path,
     if depth is None:
         depth = round(ref.comm_delay_s / period_s)
     topology = start_pose_topology(with_queue_depth(topology, depth), ref.start_joint_angles)
-    overrides = deep_merge(plant_controller_overrides(ref, docking, depth, period_s),
+    overrides = deep_merge(plant_controller_overrides(ref, period_s),
                            thaw(scenario.controller.overrides))
     config = derive_controller_config(directory / "controller.yaml", overrides,
                                       scenario.controller_config_path())

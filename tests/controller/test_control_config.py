@@ -240,7 +240,7 @@ POSITIVE_KEYS = [
     "docking.approach_tolerance",
     "docking.capture.force",
     "docking.capture.timeout",
-    "docking.latch.force",
+    "docking.latch.push_force",
     "docking.latch.timeout",
     "timeouts.boot",
     *[f"control.impedance.mass[{i}]" for i in range(6)],

@@ -7,6 +7,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from controller.config import load_config
 from controller.control.admittance import AdmittanceFilter
@@ -20,6 +22,7 @@ from controller.control.laws import (
     ControlEvents,
     ImprovedLaw,
     PaperLaw,
+    crawl_speed_for,
     improved_settings,
     make_law,
 )
@@ -80,50 +83,136 @@ def _improved(**changes: object) -> ImprovedLaw:
     return ImprovedLaw(dataclasses.replace(improved_settings(CONFIG), **changes))
 
 
-def test_feed_forward_starts_one_delay_early_and_stops_at_the_seat() -> None:
+SETTINGS = improved_settings(CONFIG)
+NEAR, FAR = SETTINGS.band
+
+
+def _feeds(law: ImprovedLaw, events: ControlEvents, seconds: float, force: float = 0.0):
+    """(t, feed-forward, commanded pull-in, crawling) per cycle."""
+    out = []
+    for n in range(round(seconds / T)):
+        step = law.step(n * T, _z(force), REFERENCE, events)
+        out.append((n * T, step.diagnostics["feed_forward"], step.offset[2],
+                    step.diagnostics["crawling"]))
+    return out
+
+
+def test_settings_are_the_nominal_set_up_with_its_tolerances() -> None:
+    d = CONFIG.docking
+    assert (NEAR, FAR) == pytest.approx(
+        (d.seat_travel - d.seat_tolerance - d.latch.travel_tolerance,
+         d.seat_travel + d.seat_tolerance + d.latch.travel_tolerance))
+    assert SETTINGS.longest_delay == pytest.approx(3.0)
+    assert SETTINGS.fastest_speed == pytest.approx(0.005)
+
+
+def test_feed_forward_leads_the_fastest_reel_and_crawls_through_the_band() -> None:
     law = _improved()
-    start, tau, v, seat = 10.0, CONFIG.delays.communication, 0.004, 0.2
-    events = ControlEvents(tighten_start=start)
-    travel = {}
-    for n in range(round(70 / T)):
-        t = n * T
-        travel[n] = law.step(t, np.zeros(6), REFERENCE, events).diagnostics["feed_forward"]
-    assert travel[round((start - tau - 1.0) / T)] == 0.0
-    assert travel[round((start - tau + 1.0) / T)] == pytest.approx(v * 1.0, abs=1e-12)
-    assert travel[round((start + 10.0) / T)] == pytest.approx(v * (10.0 + tau), abs=1e-12)
-    assert travel[round(69.0 / T)] == pytest.approx(seat)
-    steps = np.diff([travel[n] for n in sorted(travel)])
-    assert np.all(steps >= 0) and np.max(steps) <= v * T * (1 + 1e-9)
+    start, tau_max, v_max = 10.0, SETTINGS.longest_delay, SETTINGS.fastest_speed
+    rows = _feeds(law, ControlEvents(tighten_start=start), 70.0)
+    feed = {round(t / T): f for t, f, _, _ in rows}
+    # It starts the longest delay before the reel: the arm moves no later than the reel.
+    assert feed[round((start - tau_max) / T)] == 0.0
+    assert feed[round((start - tau_max + 1.0) / T)] == pytest.approx(SETTINGS.approach_speed)
+    # Crawl speed: the band crossed by the time the fastest reel reaches its far end.
+    crawl = law.crawl_speed
+    assert crawl == pytest.approx((FAR - NEAR) / (FAR / v_max - NEAR / SETTINGS.approach_speed))
+    entered = next(t for t, _, _, crawling in rows if crawling)
+    assert entered == pytest.approx(start - tau_max + NEAR / SETTINGS.approach_speed, abs=T)
+    mid = round((entered + 10.0) / T)
+    assert feed[mid] - feed[mid - 20] == pytest.approx(crawl * 20 * T, rel=1e-9)
+    arm_at_far = entered + tau_max + (FAR - NEAR) / crawl  # arm time, longest delay
+    assert arm_at_far <= start + FAR / v_max + T
+    assert rows[-1][1] == pytest.approx(FAR)
+    steps = np.diff([f for _, f, _, _ in rows])
+    assert np.all(steps >= 0) and np.max(steps) <= SETTINGS.approach_speed * T * (1 + 1e-9)
+    assert np.max(steps[round((entered + T) / T):]) <= crawl * T * (1 + 1e-9)
 
 
-def test_late_feed_forward_catches_up_without_a_jump() -> None:
+def test_late_pull_in_start_moves_from_now_without_a_jump() -> None:
     law = _improved()
-    events = ControlEvents(tighten_start=0.0)  # known only now: profile already at v·τ
-    feeds = [
-        law.step(n * T, np.zeros(6), REFERENCE, events).diagnostics["feed_forward"]
-        for n in range(200)
-    ]
-    steps = np.diff([0.0, *feeds])
-    assert np.max(steps) <= 2 * 0.004 * T * (1 + 1e-9)
-    assert feeds[-1] == pytest.approx(0.004 * (199 * T + 2.0))  # caught up with the profile
+    rows = _feeds(law, ControlEvents(tighten_start=0.0), 10.0)  # known only now
+    steps = np.diff([0.0, *(f for _, f, _, _ in rows)])
+    assert np.max(steps) <= SETTINGS.approach_speed * T * (1 + 1e-9)
+    # 3 s late for the plan: less time in the band, so a faster (still bounded) crawl.
+    late = law.crawl_speed
+    early = _improved()
+    early._plan(0.0, 3.0)
+    assert early.crawl_speed < late <= SETTINGS.fastest_speed
 
 
-def test_seat_limit_clips_and_does_not_wind_up() -> None:
+def test_the_command_enters_the_band_at_crawl_speed_whatever_the_admittance_added() -> None:
+    """A pull (the capture's pre-tension) makes the admittance add travel; the command still
+    stops at the band's near end and crawls on from there (the clip holds the filter)."""
+    law = _improved()
+    rows = _feeds(law, ControlEvents(tighten_start=3.0), 20.0, force=60.0)
+    command = np.array([z for _, _, z, _ in rows])
+    entered = next(i for i, (_, _, _, crawling) in enumerate(rows) if crawling)
+    assert command[entered] == pytest.approx(NEAR)
+    # The crawl plus what 60 N moves the damper (F/B), never the admittance's backlog of
+    # several mm: over the first second, and per cycle within the filter's documented
+    # period-2 ripple (its pole at −0.6 after the hold: at most twice the mean step).
+    speed = law.crawl_speed + 60.0 / 8.0e4
+    second = round(1.0 / T)
+    backlog = 60.0 / 8.0e4 * (entered * T)  # what the admittance added before: ~2.6 mm
+    assert command[entered + second] - command[entered] <= speed * 1.0 + 0.05 * backlog
+    assert np.max(np.diff(command[entered:])) <= 2 * speed * T
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    near=st.floats(min_value=0.0, max_value=0.5),
+    width=st.floats(min_value=1e-4, max_value=0.1),
+    approach=st.floats(min_value=1e-3, max_value=0.2),
+    v_max=st.floats(min_value=1e-4, max_value=0.02),
+    late=st.floats(min_value=0.0, max_value=10.0),
+)
+def test_crawl_speed_stays_ahead_of_the_fastest_reel(near, width, approach, v_max, late):
+    """Either the crawl reaches the far end no later than the fastest reel (and no slower
+    crawl would), or there is no time for it and the crawl is the reel's speed."""
+    far = near + width
+    crawl = crawl_speed_for((near, far), approach, -late, v_max)
+    assert 0.0 < crawl <= v_max * (1 + 1e-12)
+    arm = late + near / approach + width / crawl
+    if crawl < v_max:
+        assert arm == pytest.approx(far / v_max, rel=1e-9)
+    else:
+        assert arm >= far / v_max * (1 - 1e-9)
+
+
+def test_seat_limit_clips_at_the_band_far_end_and_does_not_wind_up() -> None:
     law = _improved(feed_forward=False)
-    for n in range(400):  # a large pull: the damper wants 1000/8e4 m/s → S in 16 s
+    for n in range(400):  # a large pull: the damper wants 1000/8e4 m/s → past FAR in 17 s
         out = law.step(n * T, _z(1000.0), REFERENCE)
-    assert out.offset[2] == pytest.approx(0.2)
+    assert out.offset[2] == pytest.approx(FAR)
     assert out.diagnostics["seat_clipped"]
     # Anti-windup: within the filter's two-sample input memory of the reversal, the
-    # command leaves the seat (a wound-up integrator would stay clipped for ~16 s).
+    # command leaves the limit (a wound-up integrator would stay clipped for ~16 s).
     for n in range(400, 403):
         out = law.step(n * T, _z(-1000.0), REFERENCE)
-    assert out.offset[2] < 0.2
-    # Without the limit the same pull goes past the seat.
+    assert out.offset[2] < FAR
+    # Without the limit the same pull goes past it.
     free = _improved(feed_forward=False, seat_limit=False)
     for n in range(400):
         out = free.step(n * T, _z(1000.0), REFERENCE)
-    assert out.offset[2] > 0.2
+    assert out.offset[2] > FAR
+
+
+def test_latch_switch_holds_the_measured_travel() -> None:
+    """The commands in the queue would press the seat crawl·τ deeper: the hold is where the
+    joints say the arm is, not the last command."""
+    law = _improved()
+    events = ControlEvents(tighten_start=0.0)
+    for n in range(100):
+        before = law.step(n * T, _z(0.0), REFERENCE, events)
+    measured = before.offset[2] - 0.002
+    latched = ControlEvents(tighten_start=0.0, latched=True, measured_travel=measured)
+    after = law.step(100 * T, _z(-3.0), REFERENCE, latched)
+    assert after.diagnostics["latch_switched"]
+    held = pose_offset(REFERENCE, after.pose)
+    # (plus the latched spring's answer to the 3 N push: F/K = 3 µm)
+    assert held[2] == pytest.approx(measured, abs=1e-5)
+    np.testing.assert_allclose(held[:2], before.offset[:2], atol=1e-9)
 
 
 def test_latch_switch_is_bumpless_and_switches_gains() -> None:

@@ -33,6 +33,7 @@ DELAY = round(CONFIG.delays.communication / T)
 DRIFT = np.array([4.0, -3.0, 8.0, 0.4, -0.3, 0.2])
 PULL_START = 8.0  # s: the plant starts the cable pull-in then
 K_CABLE = 1.0e4
+K_SEAT = 1.0e4
 LATERAL = 20.0  # N along tool x
 SENSOR_AXES = np.diag([1.0, -1.0, -1.0])  # R_TS of the bench's mounting
 
@@ -52,7 +53,7 @@ def test_one_docking_from_boot_to_done() -> None:
     approach = JointApproach(q_start, goal, rate, T)
 
     setpoints = [q_start.copy()]
-    forces, reference = [], None
+    forces, reference, latched = [], None, False
     sequence.start(0, 0.0)
     for n in range(1, round(120 / T)):
         t = n * T
@@ -60,9 +61,13 @@ def test_one_docking_from_boot_to_done() -> None:
         q_actual = setpoints[max(0, len(setpoints) - 1 - DELAY)]
         tool = forward_kinematics(arm, q_actual)
         travel = pose_offset(adapter, tool)[2]
-        pull = min(max(0.0, docking.tighten_speed * (t - PULL_START)), docking.seat_travel)
+        # The reel pulls on past the seat until the latch (at the seat face); from then the
+        # cable is slack and the latched seat is a two-sided spring (docs/plant.md).
+        latched = latched or travel >= docking.seat_travel
+        pull = max(0.0, docking.tighten_speed * (t - PULL_START))
         contact = np.zeros(6)
-        contact[2] = K_CABLE * max(0.0, pull - travel)
+        contact[2] = (-K_SEAT * (travel - docking.seat_travel) if latched
+                      else K_CABLE * max(0.0, pull - travel))
         contact[0] = LATERAL if t > PULL_START else 0.0
         length = docking.lever_arm_initial - min(max(travel, 0.0), docking.seat_travel)
         # The bench's sensor: axes Rx(π) from the tool's, reading minus the environment's

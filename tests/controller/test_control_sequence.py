@@ -64,12 +64,18 @@ def test_happy_path_through_every_state() -> None:
     assert d.seq.capture_time == pytest.approx(first)
     assert out.events.tighten_start == pytest.approx(first + DOCKING.tighten_delay)
     assert not out.events.latched
-    # Pull-in measured from the tool pose; near the seat but the force too high: no latch.
+    # Pull-in measured from the tool pose; at the seat, pulled or slack: no latch (a cable
+    # that pulls or a slack one cannot tell approaching from seated).
     out = d.step(contact_force_z=300.0, measured_pose=_pose(0.199))
     assert out.state is State.TIGHTEN and out.pull_in == pytest.approx(0.199)
+    assert out.events.measured_travel == pytest.approx(0.199)
+    for _ in range(10):
+        assert d.step(contact_force_z=0.0, measured_pose=_pose(0.1995)).state is State.TIGHTEN
+    # The seat pushing back for latch.cycles cycles is the latch.
+    push = -DOCKING.latch.push_force - 0.5
     for _ in range(DOCKING.latch.cycles - 1):
-        assert d.step(contact_force_z=20.0, measured_pose=_pose(0.1995)).state is State.TIGHTEN
-    out = d.step(contact_force_z=20.0, measured_pose=_pose(0.1995))
+        assert d.step(contact_force_z=push, measured_pose=_pose(0.1995)).state is State.TIGHTEN
+    out = d.step(contact_force_z=push, measured_pose=_pose(0.1995))
     assert out.state is State.LATCHED and out.events.latched and out.impedance_active
     latch_cycle = d.cycle
     for _ in range(round(DOCKING.settle_time / T) - 1):
@@ -91,13 +97,13 @@ def test_happy_path_through_every_state() -> None:
     assert d.seq.log[5].as_dict()["to"] == "latched"
 
 
-def _to_tighten(d: Driver) -> None:
+def _to_tighten(d: Driver, pose: np.ndarray | None = None) -> None:
     d.seq.start(0, 0.0)
     d.step(boot_complete=True)
     d.step()
     d.step(approach_done=True)
     for _ in range(DOCKING.capture.cycles):
-        out = d.step(bias_ready=True, contact_force_z=100.0)
+        out = d.step(bias_ready=True, contact_force_z=100.0, measured_pose=pose)
     assert out.state is State.TIGHTEN
 
 
@@ -105,7 +111,7 @@ def test_latch_from_a_measured_gap() -> None:
     d = Driver()
     _to_tighten(d)
     for _ in range(DOCKING.latch.cycles):
-        out = d.step(contact_force_z=0.0, gap=0.001)
+        out = d.step(contact_force_z=-5.0, gap=0.001)
     assert out.state is State.LATCHED and out.pull_in == pytest.approx(0.199)
 
 
@@ -113,14 +119,48 @@ def test_latch_from_the_time_estimate_without_measurements() -> None:
     d = Driver()
     _to_tighten(d)
     start = d.seq.tighten_start
-    seated_at = (
-        start + (DOCKING.seat_travel - DOCKING.latch.travel_tolerance) / DOCKING.tighten_speed
-    )
-    while d.t + T < seated_at - 1e-9:
-        assert d.step(contact_force_z=0.0).state is State.TIGHTEN
+    band_at = start + DOCKING.seat_band[0] / DOCKING.tighten_speed
+    while d.t + T < band_at - 1e-9:  # pushed, but short of the seat band: not the seat
+        assert d.step(contact_force_z=-50.0).state is State.TIGHTEN
     for _ in range(DOCKING.latch.cycles + 1):
-        out = d.step(contact_force_z=0.0)
+        out = d.step(contact_force_z=-50.0)
     assert out.state is State.LATCHED
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    forces=st.lists(
+        st.floats(min_value=-DOCKING.latch.push_force + 1e-6, max_value=900.0),
+        min_size=1,
+        max_size=200,
+    ),
+    travel=st.floats(min_value=0.0, max_value=0.3),
+)
+def test_no_latch_without_the_seat_pushing(forces: list[float], travel: float) -> None:
+    """Whatever the pull (slack, taut, noisy) and wherever the arm is, no push, no latch."""
+    d = Driver()
+    _to_tighten(d, CAPTURE_POSE)
+    for f in forces:
+        assert d.step(contact_force_z=f, measured_pose=_pose(travel)).state is State.TIGHTEN
+    assert d.seq.latch_time is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    run=st.integers(min_value=0, max_value=2 * DOCKING.latch.cycles),
+    travel=st.floats(min_value=0.0, max_value=0.3),
+)
+def test_latch_needs_the_band_and_consecutive_pushes(run: int, travel: float) -> None:
+    d = Driver()
+    _to_tighten(d, CAPTURE_POSE)
+    push = -DOCKING.latch.push_force - 1.0
+    outs = [d.step(contact_force_z=push, measured_pose=_pose(travel)) for _ in range(run)]
+    expected = run >= DOCKING.latch.cycles and travel >= DOCKING.seat_band[0]
+    assert (d.seq.latch_time is not None) == expected
+    if expected:
+        at_latch = outs[DOCKING.latch.cycles - 1]
+        assert at_latch.events.latched
+        assert at_latch.events.measured_travel == pytest.approx(travel)
 
 
 def test_boot_failure_aborts() -> None:
