@@ -68,7 +68,7 @@ control:
     feed_forward: true       # lead the reel: approach_speed to the seat band, then crawl
     seat_limit: true         # never command pull-in travel past the seat band's far end
     latch_switch: true       # on latch: hold the travel measured there, latched_impedance
-    approach_speed: 0.05     # m/s up to the seat band (0.44 mrad per cycle on joint 5)
+    approach_speed: 0.10     # m/s up to the seat band (0.88 mrad per cycle on joint 5)
     crawl_speed: null        # m/s in the band; null: the slowest that stays ahead of the
                              # fastest reel with the longest delay (docs/control.md)
     # After latch the arm and adapter are one body: a spring K on every axis with

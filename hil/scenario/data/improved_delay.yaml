@@ -1,0 +1,48 @@
+# The improved law off-nominal (issue 13): the Maestro queue delay 1 s or 3 s, assumed 2 s.
+name: improved_delay
+description: >
+  fig8_improved with the Maestro queue 20 or 60 cycles (1 s, 3 s) while the controller
+  assumes 2 s +- 1 s. The feed-forward starts the longest delay (3 s) before the reel,
+  leads it at 50 mm/s to the seat band and crawls through it at 0.548 mm/s (the slowest
+  that stays ahead of a 5 mm/s reel). The seat is pressed v_c*tau deep before the push
+  is heard. Expected: peak = the 50 N pre-tension; after seating
+  k_seat*v_c*(tau + 3T) + 2 N = 8.3 N (1 s) and 19.3 N (3 s), under the 20 N target
+  (the bound for tau = 3 s with an instant approach is 14.3 N: docs/control.md).
+bench:
+  plant: fig8_bench
+  duration: 150.0
+  # As fig8_improved: the capture mechanism closes with the cable 2.5 mm short of its path
+  # (a pre-tension of k_cable x 2.5 mm, the controller's capture event) and the reel
+  # starts a known 3 s later.
+  plant_overrides:
+    cable_initial_length: 0.2975
+    reel_delay_us: 3000000
+controller:
+  overrides:
+    control: {law: improved}
+    # capture at 20 N: the softest cable's pre-tension is 10 N/mm x 2.5 mm = 25 N
+    docking: {settle_time: 40.0, tighten_delay: 3.0, capture: {force: 20.0}}
+stop: {on: controller_exit}
+measurements:
+  - name: peak_force
+    kind: max_abs
+    signal: contact_fz
+    window: {from: {event: capture}, to: end}
+    unit: N
+    limits: {high: 100.0}
+  - name: post_seat_force
+    kind: max_abs
+    signal: contact_fz
+    window: {from: {event: seated, offset: 1.0}, to: end}
+    unit: N
+    limits: {high: 20.0}
+  - name: ringing
+    kind: oscillations
+    signal: contact_fz
+    window: {from: {event: seated, offset: 1.0}, to: end}
+    threshold: 5.0
+    limits: {high: 2}
+    description: swings of more than 5 N about the mean after seating (a decay is one)
+sweep:
+  key: bench.queue_depth
+  values: [20, 60]
