@@ -1,10 +1,13 @@
 # The improved law (SPEC section 4, end; docs/control.md) on the paper's Fig. 8 bench run.
 name: fig8_improved
 description: >
-  Fig. 8 set-up, control.law improved: feed-forward of the known tightening speed issued
-  one delay early, a command limit at the known seat position, a set-point and gain switch
-  on the latch. Limits from issue 6: peak at most 100 N, |F| at most 20 N after seating,
-  no ringing.
+  Fig. 8 set-up, control.law improved, told only the nominal set-up with its tolerances
+  (seat +-10 mm, delay 2 +- 1 s, speed 4 mm/s +- 25 %): a feed-forward that leads the
+  reel to the seat band and crawls through it at 0.524 mm/s, a command limit at the band's
+  far end, the latch heard from the seat's push, a set-point and gain switch there
+  (docs/control.md "The improved law off-nominal"). Expected: peak = the 50 N capture
+  pre-tension; after seating k_seat*v_c*(tau + 0.68 s) = 14 N. Limits from issue 6: peak
+  at most 100 N, |F| at most 20 N after seating, no ringing.
 bench:
   plant: fig8_bench
   duration: 120.0
