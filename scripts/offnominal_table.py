@@ -67,7 +67,10 @@ def value(record: RunRecord, name: str) -> float:
 
 
 def variant_label(scenario: Scenario) -> str:
-    return scenario.name.split("[", 1)[1].rstrip("]") if "[" in scenario.name else "nominal"
+    """'queue_depth=60' for 'improved_delay[bench.queue_depth=60]'; 'nominal' unswept."""
+    if "[" not in scenario.name:
+        return "nominal"
+    return scenario.name.split("[", 1)[1].rstrip("]").rsplit(".", 1)[-1]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             lag = float("nan")
             for law in LAWS:
                 run = with_law(variant, law)
-                directory = out / f"{name}-{variant_label(variant).split('.')[-1]}-{law}"
+                directory = out / f"{name}-{variant_label(variant)}-{law}"
                 record = run_scenario(run, directory, plot=False)
                 figures[law] = (value(record, "peak_force"), value(record, "post_seat_force"))
                 if law == "improved":

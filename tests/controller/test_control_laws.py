@@ -99,9 +99,10 @@ def _feeds(law: ImprovedLaw, events: ControlEvents, seconds: float, force: float
 
 def test_settings_are_the_nominal_set_up_with_its_tolerances() -> None:
     d = CONFIG.docking
-    assert (NEAR, FAR) == pytest.approx(
-        (d.seat_travel - d.seat_tolerance - d.latch.travel_tolerance,
-         d.seat_travel + d.seat_tolerance + d.latch.travel_tolerance))
+    half = d.seat_tolerance + d.latch.travel_tolerance
+    near, far = SETTINGS.band
+    assert near == pytest.approx(d.seat_travel - half)
+    assert far == pytest.approx(d.seat_travel + half)
     assert SETTINGS.longest_delay == pytest.approx(3.0)
     assert SETTINGS.fastest_speed == pytest.approx(0.005)
 
