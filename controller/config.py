@@ -117,13 +117,13 @@ class ImpedanceParameters:
 class ImprovedParameters:
     """The `improved` law's switches and numbers (SPEC §4, end; docs/control.md)."""
 
-    feed_forward: bool  # the known tightening speed, issued one estimated delay early
-    seat_limit: bool  # never command travel past the known seat
+    feed_forward: bool  # lead the reel to the seat band, crawl through it (control.md)
+    seat_limit: bool  # never command travel past the seat band's far end
     latch_switch: bool  # on latch: hold the pose reached and switch to `latched_impedance`
     latched_impedance: ImpedanceParameters
     smith_predictor: bool
     environment_stiffness: tuple[float, ...]  # k̂ per axis (N/m, N·m/rad), Smith model
-    approach_speed: float = 0.05  # m/s: the feed-forward's speed short of the seat band
+    approach_speed: float = 0.1  # m/s: the feed-forward's speed short of the seat band
     crawl_speed: float | None = None  # m/s inside the seat band; None: derived (control.md)
 
 
@@ -591,7 +591,7 @@ def _parse_control(top: Mapping[str, Any], source: str) -> ControlConfig:
             ),
             approach_speed=_number(
                 improved, "approach_speed", iwhere, minimum=0.0, exclusive_minimum=True,
-                default=0.05,
+                default=0.1,
             ),
             crawl_speed=None if crawl is None else _positive(improved, "crawl_speed", iwhere),
         ),

@@ -10,18 +10,22 @@ the commanded pose X_d, once per cycle:
 of `controller.control.admittance`), X_d = X_r − ΔX, i.e. X_d = X_r · offset(−ΔX) in the
 tool frame of X_r (`controller.control.frames`). Events are ignored.
 
-`improved`: the same admittance plus what a controller that knows its set-up can add
-(what SPEC §4 says reaches ~50 N instead of ~320 N on the same 2 s delay):
+`improved`: the same admittance plus what a controller can add from what it really knows,
+the nominal set-up with its tolerances, its sensors and the sequence's events (SPEC §4,
+end; docs/control.md "The improved law off-nominal"):
 
-* feed-forward: from t_start − τ̂ on (t_start the known start of the pull-in, τ̂ the
-  configured delay estimate) the command moves along the docking axis +z at the known
-  tightening speed v, so the arm's motion arrives with the pull-in instead of τ̂ late;
-  it stops at the seat travel S;
-* seat limit: the commanded pull-in travel (feed-forward plus admittance) never exceeds S;
-  when clipped, the admittance's z output is held at the clipped value (anti-windup);
-* latch switch: at the latch event the set-point becomes the pose commanded at that
-  moment (bumpless: the offset restarts at zero from there), the feed-forward ends and
-  the gains switch to `latched_impedance` (a spring on every axis: docs/control.md);
+* feed-forward that leads the reel: from t_start − τ_max on (t_start the known start of
+  the pull-in, τ_max the longest delay) the command moves along the docking axis +z at
+  approach_speed to the near end of the band the seat may lie in, then crawls through the
+  band at the slowest speed that stays ahead of the fastest reel (`crawl_speed_for`): the
+  cable stays slack, and the seat is met slowly whatever the delay;
+* command limit: the pull-in command (feed-forward plus admittance) stops at the band's
+  near end until the crawl starts from there, then at its far end; when clipped, the
+  admittance's z output is held at the clipped value (anti-windup);
+* latch switch: at the latch event (heard from the seat's push, `sequence`) the set-point
+  becomes the pose commanded then with its pull-in replaced by the measured one (the
+  queued commands pressed the seat deeper), the feed-forward ends and the gains switch
+  to `latched_impedance` (a spring on every axis: docs/control.md);
 * optional Smith predictor: the admittance sees F_c − k̂ ⊙ (a(n−1) − a(n−D)), with a the
   admittance's own offset (−ΔX), D = round(τ̂/T) and k̂ the environment stiffness estimate:
   the force the arm would feel if the admittance's commands took effect at once. Only
@@ -152,7 +156,7 @@ class ImprovedSettings:
     seat_band: tuple[float, float] | None = None  # m: where the seat may be; None: (S, S)
     delay_max: float | None = None  # s: the longest true delay; None: τ̂
     speed_max: float | None = None  # m/s: the fastest true pull-in; None: v
-    approach_speed: float = 0.05  # m/s up to the seat band
+    approach_speed: float = 0.1  # m/s up to the seat band
     crawl_speed: float | None = None  # m/s inside the band; None: `crawl_speed_for`
 
     @property

@@ -265,3 +265,43 @@ def test_any_bad_value_of_a_positive_number_names_its_key(key: str, value) -> No
     with pytest.raises(ConfigError) as error:
         _parse(document)
     assert f"test.yaml: {key}: expected" in str(error.value)
+
+
+def test_the_tolerances_the_improved_law_knows() -> None:
+    """The nominal set-up and its tolerances (docs/control.md "The improved law
+    off-nominal"); a file written before them loads with the same defaults."""
+    config = load_config()
+    d = config.docking
+    assert (d.seat_tolerance, d.tighten_speed_tolerance) == (0.010, 0.25)
+    assert d.seat_band == pytest.approx((0.1895, 0.2105))
+    assert config.delays.communication_max == pytest.approx(3.0)
+    assert config.control.improved.approach_speed == 0.1
+    assert config.control.improved.crawl_speed is None
+    document = copy.deepcopy(DOCUMENT)
+    for key in ("docking.seat_tolerance", "docking.tighten_speed_tolerance",
+                "delays.communication_tolerance", "control.improved.approach_speed",
+                "control.improved.crawl_speed"):
+        _delete(document, key)
+    older = _parse(document)
+    assert older.docking.seat_band == d.seat_band
+    assert older.delays.communication_max == config.delays.communication_max
+    assert older.control.improved.approach_speed == 0.1
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("docking.seat_tolerance", -0.001, "docking.seat_tolerance: expected a finite number >= 0"),
+        ("docking.tighten_speed_tolerance", 1.5,
+         "docking.tighten_speed_tolerance: expected a finite number >= 0 and <= 0.9"),
+        ("delays.communication_tolerance", "1", "delays.communication_tolerance: expected"),
+        ("control.improved.crawl_speed", 0.0, "control.improved.crawl_speed: expected"),
+        ("control.improved.approach_speed", -1.0, "control.improved.approach_speed: expected"),
+        ("docking.latch.push_force", 0.0, "docking.latch.push_force: expected"),
+    ],
+)
+def test_bad_tolerances_name_their_key(key: str, value, message: str) -> None:
+    document = copy.deepcopy(DOCUMENT)
+    _set(document, key, value)
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(")):
+        _parse(document)
