@@ -6,7 +6,7 @@ variant and both laws is scripts/offnominal_table.py, quoted in docs/control.md)
 
 * the controller believes the seat 10 mm nearer than it is (0.19 m for the true 0.20 m):
   the case where the old position clamp held the arm short while the cable pulled (> 500 N);
-* the Maestro queue at 3 s against the assumed 2 s: the largest post-seat force, since the
+* a 3 s loop against the assumed 2 s: the largest post-seat force, since the
   seat is pressed crawl·τ deep before the push is heard;
 * the stiffest cable (30 N/mm): the largest capture pre-tension, the peak.
 
@@ -44,7 +44,9 @@ def _crawl(seat: float, v_max: float = 5.0, approach: float = 100.0) -> float:
 
 
 def _post_seat(tau: float, seat: float = 200.0) -> float:
-    """N: the seat pressed crawl·(τ + δ) deep, δ the time to hear the push (control.md)."""
+    """N: the seat pressed crawl·(τ + δ) deep, δ the time to hear the push (control.md);
+    τ is the Maestro queue's delay (the loop less the cycle from the RPDO to the SYNC,
+    which LATENCY_CYCLES counts)."""
     crawl = _crawl(seat)
     hear = PUSH / (K_SEAT * crawl) + (CYCLES + LATENCY_CYCLES) * T
     return K_SEAT * crawl * (tau + hear)
@@ -100,8 +102,8 @@ def test_seat_believed_nearer_than_it_is(hil_run_scenario) -> None:
 
 @pytest.mark.hil_slow
 def test_longest_queue_delay(hil_run_scenario) -> None:
-    improved = _both_laws(hil_run_scenario, _variant("improved_delay", 60))
-    assert _value(improved, "post_seat_force") == pytest.approx(_post_seat(3.0), rel=0.2)
+    improved = _both_laws(hil_run_scenario, _variant("improved_delay", 59))  # a 3 s loop
+    assert _value(improved, "post_seat_force") == pytest.approx(_post_seat(2.95), rel=0.2)
     # The arm cannot move before capture + 3 s, when the reel starts: the pre-tension plus
     # k_cable·v over the capture's latency (2-4 cycles), under the 100 N target.
     assert 50.0 <= _value(improved, "peak_force") <= 50.0 + 20.0 * 4.0 * 4 * T * 1.2
@@ -111,4 +113,4 @@ def test_longest_queue_delay(hil_run_scenario) -> None:
 def test_stiffest_cable(hil_run_scenario) -> None:
     improved = _both_laws(hil_run_scenario, _variant("improved_cable", 30000.0))
     assert _value(improved, "peak_force") == pytest.approx(30.0 * 2.5, rel=0.05)
-    assert _value(improved, "post_seat_force") == pytest.approx(_post_seat(2.0), rel=0.2)
+    assert _value(improved, "post_seat_force") == pytest.approx(_post_seat(1.95), rel=0.2)

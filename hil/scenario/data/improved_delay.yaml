@@ -1,7 +1,8 @@
-# The improved law off-nominal (issue 13): the Maestro queue delay 1 s or 3 s, assumed 2 s.
+# The improved law off-nominal (issue 13): the loop delay 1 s or 3 s, assumed 2 s.
 name: improved_delay
 description: >
-  fig8_improved with the Maestro queue 20 or 60 cycles (1 s, 3 s) while the controller
+  fig8_improved with a loop delay of 1 s or 3 s (Maestro queue 19 or 59 cycles + the cycle
+  from the RPDO to the next SYNC, docs/harness.md "The loop delay") while the controller
   assumes 2 s +- 1 s. The feed-forward starts the longest delay (3 s) before the reel,
   leads it at 50 mm/s to the seat band and crawls through it at 0.548 mm/s (the slowest
   that stays ahead of a 5 mm/s reel). The seat is pressed v_c*tau deep before the push
@@ -45,4 +46,4 @@ measurements:
     description: swings of more than 5 N about the mean after seating (a decay is one)
 sweep:
   key: bench.queue_depth
-  values: [20, 60]
+  values: [19, 59]
