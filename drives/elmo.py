@@ -84,7 +84,17 @@ NMT and resets (decisions):
   encoder is absolute: the joint angle, the homed zero, hence 0x6064, survive; so do the
   drive temperature, the load torque and a blocked joint. The motor speed does not (the
   axis restarts at rest). Persistent fault conditions are still there: they fault again.
-* Powered off (``power_off``), the physics stands still (the joint brake holds it).
+* Powered off (``power_off``), the power stage is off at once and the joint brake
+  engages after its delay (0x2F10); the joint moves only as far as its brake lets it.
+* Holding brake (drives/brake.py, docs/devices.md): engaged whenever the power stage is
+  off. Switching the power stage off (transitions 2/5/6/8/9/10/12 with the stop done, fault
+  reaction done, quick stop option 0) commands it closed; the loop holds the position under
+  power for 0x2F10 ms until it holds, then the power stage goes off. A fault that cuts the
+  power stage (over-current, short circuit) or power loss: off at once, the joint coasts
+  until the brake holds. Power stage on: the brake opens after 0x2F11 ms; the position is
+  held until then and the mode of operation starts afterwards. The statusword shows the
+  CiA 402 state at once (the brake is invisible in it, as on the real drive); 0x2F12 is
+  the holding torque, beyond which a held joint slips.
 * ``device_type`` (0x1000; default 0x00020192, Elmo's EDS ships 0x192) and
   ``serial_number`` (0x1018:4) are written at every reset.
 
@@ -228,6 +238,8 @@ def _objects() -> dict[Key, DriveObject]:
         # motion objects outside MotionConfig: servo limits, IP buffer, thermal model
         (0x6073, 0): U16, (0x6080, 0): U32, (0x60C4, 2): U32, (0x2F01, 0): I16,
         (0x2F03, 0): I16, (0x2F04, 0): U16, (0x2F05, 0): U16,
+        # the joint's holding brake: engage / release delay (ms), holding torque (N·m)
+        (0x2F10, 0): U16, (0x2F11, 0): U16, (0x2F12, 0): U32,
     }
     for key, dt in setting_types.items():
         if key not in t:
@@ -406,14 +418,18 @@ class ElmoDrive(EmulatedNode):
     def advance(self) -> None:
         """Bring the physics to bench time now (whole sub-steps) and act on its events.
 
-        Does nothing while the node is powered off (the brake holds the joint).
+        Powered off (no supply) the joint still moves under its load, held by its brake
+        (`power_off` engaged it); the unpowered electronics report no events.
         """
         motion = self.motion
         now = self.clock.now_us
-        if now - motion.t_us >= motion.dt_us and self.powered:
+        if now - motion.t_us >= motion.dt_us:
             motion.step(now)
             if motion.events:
-                self._handle_events()
+                if self.powered:
+                    self._handle_events()
+                else:
+                    motion.pop_events()
 
     def set_load_torque(self, joint_Nm: float) -> None:
         """External torque on the joint output, N·m (positive = positive joint direction),
@@ -560,7 +576,10 @@ class ElmoDrive(EmulatedNode):
         return elmo_emcy_data(0, node_id)
 
     def power_off(self) -> None:
-        """Unplugged: the node's timers and the servo tick stop; the physics stands still."""
+        """Unplugged: the node's timers and the servo tick stop; the power stage is off at
+        once and the brake engages after its delay (the physics goes on, see `advance`)."""
+        self.advance()
+        self.motion.set_drive_state(False, False, immediate=True)
         super().power_off()
         if self._tick is not None:
             self._tick.cancel()
@@ -714,9 +733,10 @@ class ElmoDrive(EmulatedNode):
         if revs <= 0 or feed != per_rev * revs:
             raise ValueError(f"0x6092 must keep the factor group at 1 ({per_rev:.0f} per rev)")
 
-    def _apply_drive_state(self) -> None:
+    def _apply_drive_state(self, *, immediate: bool = False) -> None:
         sm = self.sm
-        self.motion.set_drive_state(sm.power_stage_on, sm.operation_enabled, sm.required_stop)
+        self.motion.set_drive_state(sm.power_stage_on, sm.operation_enabled, sm.required_stop,
+                                    immediate=immediate)
 
     def _after_action(self) -> None:
         """Events of what was just done, then the values event-driven TPDOs watch."""
@@ -766,7 +786,7 @@ class ElmoDrive(EmulatedNode):
         self.raise_error(code, register, data)
         self._fault_emcys.add(code)
         self.sm.fault(code, persistent=persistent, immediate=immediate)
-        self._apply_drive_state()
+        self._apply_drive_state(immediate=immediate)
 
     def _clear_fault_emcys(self) -> None:
         """Transition 15: the faults' errors are gone (0x0000 once nothing else is active)."""

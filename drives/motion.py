@@ -50,8 +50,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any
 
+from .brake import BrakeParameters, HoldingBrake
 from .following_error import FollowingErrorMonitor, SoftwareLimits
 from .motion_config import (
     EMCY,
@@ -87,11 +89,16 @@ __all__ = ["EMCY", "SUPPORTED_MODES", "MotionConfig", "MotionController", "Motio
 SUPPORTED_MODES = (0, 1, 3, 4, 6, 7, 8, 9, 10)
 """0x6060 values accepted: 0 = no mode (hold), and 0x6502 = 0x3ED's PP PV PT HM IP CSP CSV CST."""
 
-_NONE, _HALT, _STOP, _MODE, _HOLD = range(5)  # why the override generator runs
+_NONE, _HALT, _STOP, _MODE, _HOLD, _RELEASE = range(6)  # why the override generator runs
 #: `MotionController._step_constants`: lim_on, lo, hi, lo_m, hi_m, fe_margin, fe_window,
 #: stuck_us, stuck_i, stuck_v.
 _StepConstants = tuple[bool, float, float, float, float, float, float, int, float, float]
 _CW_HALT = 1 << 8
+#: The motion layer alone has no brake (instant, holds nothing); the Elmo drive sets its
+#: own from the EDS (0x2F10–0x2F12).
+NO_BRAKE = BrakeParameters(engage_us=0, release_us=0, holding_torque=0.0)
+#: Brake objects of the Elmo EDS (manufacturer area) → `BrakeParameters` field.
+BRAKE_OBJECTS = {0x2F10: "engage_us", 0x2F11: "release_us", 0x2F12: "holding_torque"}
 
 
 def _stop_number(stop: Any) -> int | None:
@@ -106,10 +113,16 @@ class MotionController:
 
     def __init__(
         self, servo: ServoAxis | None = None, config: MotionConfig | None = None, *,
-        mode: int = 0, home_switch: float | None = None,
+        mode: int = 0, home_switch: float | None = None, brake: BrakeParameters | None = None,
     ) -> None:
         self.servo = servo or ServoAxis()
         self.cfg = config or MotionConfig()
+        self.brake = HoldingBrake(brake or NO_BRAKE)
+        """The joint's holding brake (drives/brake.py); it holds while the power stage is off."""
+        self.servo.braked = self.brake.holding
+        self.servo.set_brake_torque(self.brake.params.holding_torque)
+        self._engaging = False  # power stage kept on until the brake holds (Elmo BP[1])
+        self._edges_rising = self._edges_falling = 0  # controlword edges while it opens
         self.dt_us = self.servo.params.dt_us
         self.dt_s = self.dt_us * 1e-6
         self._inv_dt = 1.0 / self.dt_s
@@ -180,6 +193,10 @@ class MotionController:
         """0x6040: bits 4–6 go to the mode, bit 8 halts; bits 0–3, 7 are the state machine's."""
         old, self.controlword = self.controlword, cw
         rising, falling = cw & ~old, old & ~cw
+        if self._role == _RELEASE:
+            self._edges_rising |= rising  # the mode sees them when the brake has let go
+            self._edges_falling |= falling
+            return
         if not self.running:
             return
         if (rising | falling) & 0x70 and self._role not in (_STOP, _HOLD):
@@ -201,7 +218,7 @@ class MotionController:
             if self._role == _MODE:
                 self._resume()
             return
-        if not self.running or self._role in (_STOP, _HOLD):
+        if not self.running or self._role in (_STOP, _HOLD, _RELEASE):
             self._apply_mode(mode)
         elif self._role == _NONE:
             if self.v_demand == 0.0:
@@ -211,23 +228,32 @@ class MotionController:
                 self._begin_override(1, _MODE)
         # _HALT / _MODE: applied when the ramp ends (or the halt is released)
 
-    def set_drive_state(self, power_on: bool, enabled: bool, stop: Any = None) -> None:
-        """What the CiA 402 state machine allows (see the module doc); idempotent."""
+    def set_drive_state(
+        self, power_on: bool, enabled: bool, stop: Any = None, *, immediate: bool = False
+    ) -> None:
+        """What the CiA 402 state machine allows (see the module doc); idempotent.
+
+        Power stage off: the brake is told to engage; unless ``immediate`` (a hardware
+        fault, power loss) the loop holds the position under power until it holds.
+        Power stage on: the brake is told to release; the position is held until it has.
+        """
         stop_n = _stop_number(stop)
         self._halt_stop = stop_n if enabled else None
         t = self.t_us
         if not power_on or (not enabled and stop_n == COAST):
-            if self._powered:
-                self.servo.set_power(False)
-                self._gen.leave()
-                self._override = None
-                self._role = _NONE
-            self._powered = self._enabled = False
-            self._stop = None
-            self.fe.reset()
+            self.brake.engage(t)
+            if self._powered and not immediate and self.brake.due_us is not None:
+                self._hold_while_engaging()
+                return
+            self._power_off()
             return
+        if self._engaging:  # powered again before the brake closed: it stays open
+            self._engaging = False
+            self.brake.release(t)
         fresh = not self._powered
         if fresh:
+            self.brake.release(t)
+            self.servo.braked = self.brake.holding
             self.servo.set_power(True)
             self._powered = True
             self.p_demand = self.servo.position
@@ -243,6 +269,12 @@ class MotionController:
                 self._stop = None
                 if self.mode != self.mode_display:
                     self._apply_mode(self.mode)
+                if self.brake.holding:  # the mode runs once the brake has let go
+                    self._edges_rising = self._edges_falling = 0
+                    self._override = Hold(self)
+                    self._override.enter(t, self.p_demand, 0.0, False)
+                    self._role = _RELEASE
+                    return
                 self._gen.enter(t, self.p_demand, 0.0 if fresh else self.v_demand, False)
                 if self.controlword & _CW_HALT:
                     self._begin_override(self._halt_kind(), _HALT)
@@ -263,6 +295,51 @@ class MotionController:
             self._stop_reported = False
         if self.mode != self.mode_display:
             self._apply_mode(self.mode)
+
+    def _power_off(self) -> None:
+        """Power stage off now (the brake was told to engage): the joint coasts or is held."""
+        self._engaging = False
+        self.servo.braked = self.brake.holding
+        if self._powered:
+            self.servo.set_power(False)
+            self._gen.leave()
+            self._override = None
+            self._role = _NONE
+        self._powered = self._enabled = False
+        self._stop = None
+        self.fe.reset()
+
+    def _hold_while_engaging(self) -> None:
+        """Elmo's brake engage delay: the loop holds the position until the brake holds."""
+        if self._enabled:
+            self._gen.leave()
+        self._enabled = False
+        self._stop = None
+        if not self._engaging:
+            self._engaging = True
+            if self._role != _HOLD:
+                self._override = Hold(self)
+                self._override.enter(self.t_us, self.p_demand, 0.0, False)
+                self._role = _HOLD
+
+    def _brake_changed(self, t: int) -> None:
+        """The brake has just closed or opened mechanically."""
+        brake = self.brake
+        self.servo.braked = brake.holding
+        if brake.holding:
+            if self._engaging:
+                self._power_off()
+        elif self._role == _RELEASE:
+            self._override = None
+            self._role = _NONE
+            if self._enabled:
+                self._gen.enter(t, self.p_demand, 0.0, False)
+                cw = self.controlword
+                rising, falling = self._edges_rising, self._edges_falling
+                if (rising | falling) & 0x70:  # edges seen while the brake opened act now
+                    self._gen.on_controlword(t, cw, rising & cw, falling & ~cw)
+                if cw & _CW_HALT:
+                    self._begin_override(self._halt_kind(), _HALT)
 
     def on_sync(self, t_us: int) -> None:
         """A SYNC at ``t_us``: the physics is brought there first, then the modes sample."""
@@ -344,7 +421,11 @@ class MotionController:
         inv_dt = self._inv_dt
         homing = self._modes[6]
         substep = servo.substep
+        brake = self.brake
         while until_us - t >= dt:
+            due = brake.due_us
+            if due is not None and t >= due and brake.update(t):
+                self._brake_changed(t)  # acts from this sub-step on
             t += dt
             self.t_us = t
             if not self._powered:
@@ -506,6 +587,8 @@ class MotionController:
         still = self.standstill
         if not self._enabled:
             return still, limit, False, self.fe.fault
+        if self._role == _RELEASE:  # the mode has not started: nothing reached or active
+            return False, limit, False, False
         b10, b12, b13 = self._gen.bits(self._role == _HALT, still)
         return b10, limit, b12, b13
 
@@ -519,6 +602,7 @@ class MotionController:
     CONFIG_OBJECTS: tuple[tuple[int, int], ...] = (
         *MotionConfig.OD, (0x6073, 0), (0x6080, 0), (0x60C4, 2),
         (0x2F01, 0), (0x2F03, 0), (0x2F04, 0), (0x2F05, 0),
+        (0x2F10, 0), (0x2F11, 0), (0x2F12, 0),
     )
     """Settings (no actions) the wiring copies from the OD at boot with `load_objects`."""
 
@@ -560,6 +644,8 @@ class MotionController:
             self.servo.set_thermal(time_constant_s=value)
         elif index == 0x2F05:
             self.servo.set_thermal(rise_at_rated=value)
+        elif index in BRAKE_OBJECTS:
+            self.set_brake_parameter(index, value)
         else:
             name = MotionConfig.OD.get((index, sub))
             if name is None:
@@ -568,6 +654,14 @@ class MotionController:
             if index in (0x6065, 0x6066, 0x607D):
                 self._sync_params()  # a PP target taken next must see the new limits
         return True
+
+    def set_brake_parameter(self, index: int, value: int) -> None:
+        """0x2F10 engage delay (ms), 0x2F11 release delay (ms), 0x2F12 holding torque (N·m
+        at the joint); a change in progress keeps the delay it started with."""
+        field = BRAKE_OBJECTS[index]
+        number: float = float(value) if index == 0x2F12 else int(value) * 1000
+        self.brake.params = replace(self.brake.params, **{field: number})
+        self.servo.set_brake_torque(self.brake.params.holding_torque)
 
     def read(self, index: int, sub: int = 0) -> int:
         """Present value of a motion object (actual values, demands, configuration).
@@ -620,6 +714,10 @@ class MotionController:
             (0x6092, 1): round(fg.feed_per_shaft_rev),
             (0x6092, 2): 1,
         }
+        brake = self.brake.params
+        table[(0x2F10, 0)] = brake.engage_us // 1000
+        table[(0x2F11, 0)] = brake.release_us // 1000
+        table[(0x2F12, 0)] = round(brake.holding_torque)
         if (index, sub) in table:
             return table[(index, sub)]
         name = MotionConfig.OD.get((index, sub))

@@ -44,6 +44,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .brake import coulomb_coast
+
 __all__ = [
     "POSITION",
     "TORQUE",
@@ -383,7 +385,8 @@ class ServoAxis:
     __slots__ = (
         "_J", "_amb", "_b", "_coarse", "_dt_us", "_eth", "_heat", "_i", "_il2", "_ilim",
         "_invj", "_irated", "_k", "_ki", "_kind", "_kp", "_kpc", "_kt", "_kv", "_kvki", "_ot",
-        "_ot_clear", "_prev", "_tau", "_tau_th", "_th", "_vm2", "_vmax", "_w", "_z", "blocked",
+        "_ot_clear", "_prev", "_tau", "_tau_th", "_tb", "_th", "_vm2", "_vmax", "_w", "_z",
+        "blocked", "braked",
         "current_limited", "offset", "over_temperature", "params", "position", "powered",
         "speed_limited", "t_us", "temperature", "velocity",
     )
@@ -432,6 +435,10 @@ class ServoAxis:
         """Power stage on: the loop drives the motor. Off: i = 0, the joint coasts."""
         self.blocked = False
         """Test/fault switch: the joint cannot move (ω = 0), the loop still pushes."""
+        self.braked = False
+        """The holding brake is closed: with the power stage off the joint sticks or slips
+        against `brake_torque` (drives/brake.py). Powered, the loop holds the joint."""
+        self._tb = 0.0
         self.current_limited = False
         """The current limit was reached in the last sub-step (statusword bit 11)."""
         self.speed_limited = False
@@ -447,6 +454,17 @@ class ServoAxis:
         """External torque the plant puts on the joint output, N·m, positive = positive
         joint direction (gravity, contact, cable). Held until the next call."""
         self._tau = joint_Nm / self.params.gear_ratio
+
+    def set_brake_torque(self, joint_Nm: float) -> None:
+        """Holding torque of the joint brake, N·m at the joint (0x2F12)."""
+        if not joint_Nm >= 0.0:
+            raise ValueError("brake holding torque must be ≥ 0")
+        self._tb = joint_Nm / self.params.gear_ratio
+
+    @property
+    def brake_torque(self) -> float:
+        """Holding torque of the joint brake, N·m at the joint."""
+        return self._tb * self.params.gear_ratio
 
     def set_power(self, on: bool) -> None:
         """Switch the power stage; switching on starts from a clean integrator."""
@@ -611,7 +629,13 @@ class ServoAxis:
             i = 0.0
             self._z = 0.0
             self._kind = -1
-            if not self.blocked:
+            if self.blocked:
+                pass
+            elif self.braked and self._tb > 0.0:
+                dth, self._w = coulomb_coast(self._w, tau, self._tb, self._invj, D.g1, D.g2,
+                                             D.E)
+                self._th += dth
+            else:
                 u = tau * self._invj
                 w = self._w
                 self._th += w * D.g1 + u * D.g2

@@ -87,7 +87,10 @@ class ManualDriveRig(ManualNodeRig):
         self.write(comm, 1, cob & 0x7FF)
 
     def enable(self) -> None:
-        """Shutdown, switch on + enable operation, by SDO (no SYNC needed)."""
+        """Shutdown, switch on + enable operation, by SDO (no SYNC needed). The brake is
+        set to open at once (0x2F11 = 0) so the mode runs from the enabling write; the
+        brake's own timing is tested with its defaults (test_elmo_brake.py)."""
+        self.write(0x2F11, 0, 0)
         for cw in (0x06, 0x0F):
             self.write(0x6040, 0, cw)
 

@@ -302,6 +302,9 @@ OBJECTS: list[tuple[int, int, int, str, bool]] = [
     (0x2F06, 0, U16, RW, False),
     (0x2F07, 0, U32, RW, False),
     (0x2F08, 0, U16, RW, False),
+    (0x2F10, 0, U16, RW, False),
+    (0x2F11, 0, U16, RW, False),
+    (0x2F12, 0, U32, RW, False),
 ]
 
 

@@ -351,12 +351,15 @@ def test_immediate_faults_cut_the_power_stage_others_run_the_reaction(
     assert rig.node.cia402_state is State.FAULT_REACTION_ACTIVE
     assert rig.node.motion.servo.powered
     rig.syncs(2)
-    assert rig.node.cia402_state is State.FAULT and not rig.node.motion.servo.powered
+    assert rig.node.cia402_state is State.FAULT
+    rig.syncs(rig.read(0x2F10) // 10 + 1)  # the loop holds while the brake closes (0x2F10)
+    assert not rig.node.motion.servo.powered and rig.node.motion.servo.braked
     rig.node.clear_fault("over_voltage")
     rig.write(0x6040, 0, 0x80)
     rig.enable()
-    rig.node.inject_fault("short_circuit")
+    rig.node.inject_fault("short_circuit")  # off at once, the brake closes later
     assert rig.node.cia402_state is State.FAULT and not rig.node.motion.servo.powered
+    assert not rig.node.motion.servo.braked
     with pytest.raises(ValueError, match="known"):
         rig.node.inject_fault("gremlins")
 
@@ -464,16 +467,23 @@ def test_reset_communication_leaves_the_drive_alone(rig: ManualDriveRig) -> None
 
 
 def test_power_cycle_rebuilds_and_the_joint_is_held_while_off(rig: ManualDriveRig) -> None:
-    rig.node.set_load_torque(500.0)  # coasting: the load moves the joint
+    start = rig.node.joint_angle
+    rig.node.set_load_torque(500.0)  # switch on disabled: the brake holds this load
+    rig.advance(200_000)
+    assert rig.node.joint_angle == start
+    rig.node.set_load_torque(6000.0)  # beyond the 4000 N·m holding torque: it slips
     rig.advance(200_000)
     moving = rig.node.joint_angle
-    assert moving > 0
+    assert moving > start
+    rig.node.set_load_torque(500.0)
+    rig.advance(200_000)  # the slip stops again under the holding torque
+    held = rig.node.joint_angle
     rig.node.power_off()
     rig.advance(500_000)
-    assert rig.node.joint_angle == moving  # the brake holds it
+    assert rig.node.joint_angle == held  # the brake holds it unpowered as well
     rig.node.power_on()
     assert rig.node.cia402_state is State.SWITCH_ON_DISABLED
-    assert rig.node.joint_angle == pytest.approx(moving, abs=1e-12)
+    assert rig.node.joint_angle == pytest.approx(held, abs=1e-12)
 
 
 def test_device_type_is_a_constructor_option() -> None:
