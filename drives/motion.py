@@ -336,8 +336,10 @@ class MotionController:
                 self._gen.enter(t, self.p_demand, 0.0, False)
                 cw = self.controlword
                 rising, falling = self._edges_rising, self._edges_falling
-                if (rising | falling) & 0x70:  # edges seen while the brake opened act now
-                    self._gen.on_controlword(t, cw, rising & cw, falling & ~cw)
+                if rising & 0x70:  # edges seen while the brake opened act now, in order
+                    self._gen.on_controlword(t, cw | (rising & 0x70), rising & 0x70, 0)
+                if falling & ~cw & 0x70:
+                    self._gen.on_controlword(t, cw, 0, falling & ~cw & 0x70)
                 if cw & _CW_HALT:
                     self._begin_override(self._halt_kind(), _HALT)
 
