@@ -431,6 +431,34 @@ class ElmoDrive(EmulatedNode):
                 else:
                     motion.pop_events()
 
+    @property
+    def joint_free(self) -> bool:
+        """No powered loop holds the joint (power stage off): it coasts or is on its brake."""
+        servo = self.motion.servo
+        return not servo.powered and not servo.blocked
+
+    def joint_dynamics(self) -> tuple[bool, float, float, float, int | None]:
+        """(free, inertia kg·m², viscous N·m·s/rad, brake friction N·m, bench µs from which
+        the brake holds or None), all at the joint: what the plant's coupling of a free
+        joint needs (hil/plant/coupling.py ``JointDynamics``)."""
+        servo = self.motion.servo
+        p = servo.params
+        n2 = p.gear_ratio**2
+        brake = self.motion.brake
+        since: int | None = None
+        if servo.braked:
+            friction = servo.brake_torque
+        elif brake.commanded_engaged and brake.due_us is not None:
+            friction, since = servo.brake_torque, brake.due_us
+        else:
+            friction = 0.0
+        return (self.joint_free, p.inertia * n2, p.viscous_friction * n2, friction, since)
+
+    def carry_joint(self, angle: float, velocity: float) -> None:
+        """The plant stepped this free joint with its contact: take its state now."""
+        self.advance()
+        self.motion.servo.set_joint_state(angle, velocity)
+
     def set_load_torque(self, joint_Nm: float) -> None:
         """External torque on the joint output, N·m (positive = positive joint direction),
         held from now until the next call (the past sub-steps keep the previous one)."""

@@ -455,6 +455,15 @@ class ServoAxis:
         joint direction (gravity, contact, cable). Held until the next call."""
         self._tau = joint_Nm / self.params.gear_ratio
 
+    def set_joint_state(self, angle: float, velocity: float) -> None:
+        """Put the joint at ``angle`` rad moving at ``velocity`` rad/s (the plant stepped a
+        free joint together with its contact, hil/plant/coupling.py)."""
+        n = self.params.gear_ratio
+        self._th = angle * n
+        self._w = velocity * n
+        self.position = self._th * self._kpc + self.offset
+        self.velocity = self._w * self._kpc
+
     def set_brake_torque(self, joint_Nm: float) -> None:
         """Holding torque of the joint brake, N·m at the joint (0x2F12)."""
         if not joint_Nm >= 0.0:

@@ -107,6 +107,8 @@ class ArmPlant:
         joints: Sequence[JointDevice] | Callable[[], Sequence[float]],
     ) -> None:
         self.chain = chain
+        self.devices: tuple[JointDevice, ...] = ()
+        """The joint devices (empty when the angles come from a callable)."""
         if callable(joints) and not isinstance(joints, Sequence):
             self._read = joints
             self._loaded: tuple[LoadedJoint | None, ...] = (None,) * chain.joint_count
@@ -116,6 +118,7 @@ class ArmPlant:
                 raise ValueError(
                     f"arm: {len(devices)} joints for a {chain.joint_count}-joint chain"
                 )
+            self.devices = devices
             self._read = lambda: [d.joint_angle for d in devices]
             self._loaded = tuple(d if isinstance(d, LoadedJoint) else None for d in devices)
         self._sent: list[float | None] = [None] * chain.joint_count

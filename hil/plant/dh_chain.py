@@ -67,6 +67,15 @@ class DHChain:
     def joint_count(self) -> int:
         return len(self.rows)
 
+    def reaches(self, tool_length: float = 0.0) -> list[float]:
+        """Per joint, the farthest a point of the last link (up to ``tool_length`` along the
+        tool z) can be from that joint's frame origin, in any pose: the links' |d| + |a|
+        from that joint on, plus the tool length (triangle inequality)."""
+        out = []
+        for i in range(len(self.rows)):
+            out.append(sum(abs(r.d) + abs(r.a) for r in self.rows[i:]) + abs(tool_length))
+        return out
+
     def frames(self, q: Sequence[float]) -> list[np.ndarray]:
         """Base frame then each link frame in the base, n + 1 matrices."""
         return list(self.frames_array(q))
