@@ -31,8 +31,12 @@ or its int is accepted):
   2 quick-stop ramp (0x6085), 3 current limit, 4 voltage limit (braked like 3: no DC link
   model): the axis brakes from its present demand; at rest with |velocity| ≤ 0x606F the
   event "stop_complete" (value k) is emitted once per stop request. k = 0 (coast), or
-  ``power_on=False``: power stage off, the joint coasts. ``enabled=False, stop=None``
-  with power on holds the position (quick stop active, option codes 5–8, at rest).
+  ``power_on=False``: power stage off — after the brake has closed (`brake`, 0x2F10: the
+  loop holds the position until then) unless ``immediate``; the joint then sticks or
+  slips on the brake (coasts while it is still closing, or with no brake fitted).
+  Powered again, the brake opens (0x2F11) before the mode runs (position held meanwhile).
+  ``enabled=False, stop=None`` with power on holds the position (quick stop active,
+  option codes 5–8, at rest).
 * Halt is controlword bit 8 while enabled: the mode is braked with the kind passed as
   ``stop`` (the state machine's ``required_stop`` is its 0x605D kind then) or 0x605D from
   `MotionConfig`; released, the mode resumes (PP re-plans to its target, PV ramps again,

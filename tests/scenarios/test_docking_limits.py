@@ -18,11 +18,13 @@ issue's and SPEC section 4's figures; none was tuned to the result:
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from hil.pytest_plugin import verdict_summary
 from hil.scenario import RunRecord
 from hil.scenario.measurements import results_by_name
+from hil.scenario.series import Series
 
 # One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
 # the CPU a second bench and its controller would take on a 2-core machine.
@@ -89,3 +91,21 @@ def test_every_fault_ends_in_a_safe_stop_within_its_bound(hil_run_scenario, scen
     assert result.value <= result.high
     assert _value(record, "force_after_stop") < 800.0
     assert record.controller.exit_code == FAULTS[scenario]
+    _held_after_the_safe_stop(record)
+
+
+def _held_after_the_safe_stop(record: RunRecord) -> None:
+    """Issue 13: once every axis is stopped and its brake holds (0x2F10 = 40 ms, plus one
+    SYNC), the tool tip does not move (stuck brakes: exactly no motion), and the record
+    has no docking event (seated, latch, lift-off) after the safe stop."""
+    safe = next(e.t for e in record.events if e.name == "safe_stop")
+    assert not [e.name for e in record.events
+                if e.t > safe and e.name in ("seated", "latch", "lift_off")]
+    path = record.path(record.series_path)
+    assert path is not None
+    series = Series.from_csv(path)
+    t = series.column("t")
+    tip = np.column_stack([series.column(k) for k in ("tool_x", "tool_y", "tool_z")])
+    held = tip[t >= safe + 0.040 + 0.05]
+    assert len(held) >= 10
+    assert float(np.abs(held - held[0]).max()) <= 1e-9
