@@ -49,8 +49,10 @@ _TABLE = sra7_table()
 class StandInJoint:
     """A drive's joint as the world sees it: held by its loop, or free (coasting/braked)."""
 
-    def __init__(self, angle: float, state: str, velocity: float, friction: float) -> None:
+    def __init__(self, angle: float, state: str, velocity: float, friction: float,
+                 viscous: float = VISCOUS) -> None:
         self.joint_angle = angle
+        self.viscous = viscous
         self.joint_velocity = velocity if state != "enabled" else 0.0
         self.state = state
         self.friction = friction if state == "braked" else 0.0
@@ -60,7 +62,7 @@ class StandInJoint:
         return self.state != "enabled"
 
     def joint_dynamics(self) -> tuple[bool, float, float, float, int | None]:
-        return (self.joint_free, INERTIA, VISCOUS, self.friction, None)
+        return (self.joint_free, INERTIA, self.viscous, self.friction, None)
 
     def carry_joint(self, angle: float, velocity: float) -> None:
         assert self.joint_free, "a held joint is its drive's"
@@ -80,15 +82,16 @@ SEAT_LIMIT = _seat_limit()
 
 
 def _world(seat: float, states: list[str], speeds: list[float], friction: float,
-           height: float, preload: float, dq: list[float]) -> tuple[DockingWorld,
-                                                                    list[StandInJoint]]:
+           height: float, preload: float, dq: list[float], viscous: float = VISCOUS,
+           **overrides: object) -> tuple[DockingWorld, list[StandInJoint]]:
     q = [a + d for a, d in zip(_REF.start_joint_angles, dq, strict=True)]
-    joints = [StandInJoint(a, s, v, friction) for a, s, v in zip(q, states, speeds, strict=True)]
+    joints = [StandInJoint(a, s, v, friction, viscous)
+              for a, s, v in zip(q, states, speeds, strict=True)]
     arm = ArmPlant.from_table(_TABLE, joints)
     base = adapter_below_tool(_REF.docking, arm.update().tool_pose, height)
     path = base.reel_depth + height
     params = type(base)(**{**base.__dict__, "seat_stiffness": seat,
-                           "cable_initial_length": max(0.0, path - preload)})
+                           "cable_initial_length": max(0.0, path - preload), **overrides})
     return DockingWorld(arm, DockingEnvironment(params)), joints
 
 
@@ -145,6 +148,23 @@ def test_a_coasting_arm_on_a_stiff_latched_seat_keeps_its_energy() -> None:
     assert energies[0] > 1.0
     assert max(energies) <= energies[0] * (1.0 + TOLERANCE)
     assert not world.environment.adapter_airborne and world.coupled_steps == 40
+
+
+@pytest.mark.parametrize("seat", [1.0e4, 1.0e5, 1.0e7, 1.0e9])
+def test_with_nothing_to_dissipate_the_energy_is_kept_both_ways(seat: float) -> None:
+    """No dampers, no viscous loss, the cable kept on after the latch: a conservative
+    system. The coupling must neither pump nor lose energy: the same shadow-energy argument
+    gives H(0)·((1 − ε)/(1 + ε))² ≤ H(t) ≤ H(0)·((1 + ε)/(1 − ε))² (the drift measured is
+    under 1 %). Stiff seats get short world steps so that an example stays cheap."""
+    world, joints = _world(seat, ["coasting"] * 7, [0.0, 0.0, -0.004, 0.004, 0.0, 0.0, 0.0],
+                           0.0, 0.0, 0.02, [0.0] * 7, viscous=0.0, lateral_damping=0.0,
+                           tilt_damping=0.0, roll_damping=0.0, release_cable_on_latch=False)
+    interval_us, steps = (50_000, 40) if seat < 1.0e6 else (1_000, 20)
+    energies = _run(world, joints, interval_us, steps)
+    low = ((1.0 - EPSILON) / (1.0 + EPSILON)) ** 2
+    assert world.environment.latched  # the arm went into the seat and rang on it
+    assert energies[0] * low <= min(energies)
+    assert max(energies) <= energies[0] * (1.0 + TOLERANCE)
 
 
 def test_all_joints_held_is_the_plain_coupling() -> None:
