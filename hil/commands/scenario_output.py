@@ -117,7 +117,8 @@ def with_sweep_figures(runs: Sequence[PlannedRun], records: list[RunRecord]) -> 
 
     A sweep with figures (hil/scenario/sweep_figures.py) is judged as a whole too: its
     record goes to the directory above its runs' and is folded into the batch's verdict
-    like any run's. A sweep none of whose runs started gets none.
+    like any run's. A sweep none of whose runs started gets none, nor does a selection of
+    its runs (``hil accept -k``); one interrupted part-way gets an ERROR record.
     """
     from hil.scenario.record import RecordWriter
     from hil.scenario.sweep_figures import sweep_record
@@ -130,6 +131,10 @@ def with_sweep_figures(runs: Sequence[PlannedRun], records: list[RunRecord]) -> 
         if parent is None or not last:
             continue
         children = [r for r, run in zip(records, runs, strict=False) if run.sweep is parent]
+        planned = sum(1 for run in runs if run.sweep is parent)
+        assert parent.sweep is not None
+        if planned < len(parent.sweep.values):
+            continue  # a selection (-k) of the sweep's runs: no figure of the whole
         root = runs[index].directory.parent
         sweep = sweep_record(parent, children)
         try:

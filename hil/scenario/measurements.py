@@ -19,7 +19,8 @@ Kinds (value over the samples with ``t0 ≤ t ≤ t1``):
   with fewer than three swings to fit;
 * ``count``: events called ``signal`` in the window (e.g. ``fault``);
 * ``time_between``: seconds from the first ``from_event`` to the first ``to_event`` at or
-  after it (no series, no window).
+  after it (no series, no window); no ``to_event`` at all is a FAIL once the run went on
+  past the high limit (it did not come in time), an ERROR before that.
 
 Windows are ``{from: ANCHOR, to: ANCHOR}``; ANCHOR is ``start``/``end`` (first/last sample),
 ``{time: s}`` or ``{event: name, offset: s}`` (the first such event; offset may be
@@ -403,7 +404,9 @@ def evaluate(spec: MeasurementSpec, series: Series,
         return result(value, "FAIL", f"{fail}; {note}" if note else fail, window)
 
     if spec.kind == "time_between":
-        return _time_between(spec, log, result, judged)
+        times = series.column("t") if "t" in series and len(series) else None
+        run_end = float(times[-1]) if times is not None else None
+        return _time_between(spec, log, result, judged, run_end)
     try:
         t0, t1 = spec.window.resolve(series, log)
     except LookupError as exc:
@@ -489,11 +492,20 @@ def _reduce(kind: str, x: np.ndarray, threshold: float | None) -> float:
 
 
 def _time_between(spec: MeasurementSpec, log: EventLog, result: _Result,
-                  judged: _Judged) -> MeasurementResult:
+                  judged: _Judged, run_end: float | None) -> MeasurementResult:
+    """The first ``to_event`` at or after the first ``from_event``. None came: FAIL when
+    the run went on past the high limit (it did not come in time: that is the violation),
+    else ERROR (the run ended too early to tell)."""
     start = log.first(spec.from_event or "")
     if start is None:
         return result(None, "ERROR", f"event '{spec.from_event}' did not occur", None)
     later = [e for e in log.all(spec.to_event or "") if e.t >= start.t]
+    if not later and spec.high is not None and run_end is not None and (
+            run_end - start.t > spec.high):
+        return result(None, "FAIL", f"no '{spec.to_event}' within {spec.high:g} s of "
+                                    f"'{spec.from_event}' (none in the "
+                                    f"{run_end - start.t:.6g} s the run went on)",
+                      (start.t, start.t + spec.high))
     if not later:
         before = f" after '{spec.from_event}'" if log.first(spec.to_event or "") else ""
         return result(None, "ERROR", f"event '{spec.to_event}' did not occur{before}",

@@ -31,6 +31,14 @@ CANNED: dict[str, tuple[list[MeasurementResult], list[str]]] = {
 }
 
 
+def _growth(scenario: Scenario, verdict: str) -> list[MeasurementResult]:
+    """stability_paper's per-run figure, so its sweep has a crossing (at 60 N/mm) to find."""
+    if verdict == "ABORTED" or not any(m.name == "swing_growth" for m in scenario.measurements):
+        return []
+    k = float(scenario.bench.plant_overrides["seat_stiffness"])
+    return [MeasurementResult("swing_growth", (k - 60.0e3) * 1e-6, "1/s", None, None, "PASS")]
+
+
 @dataclass
 class FakeBench:
     """Stands in for run_scenario; ``verdicts`` by run name or base name, else PASS."""
@@ -53,8 +61,9 @@ class FakeBench:
         interrupted = scenario.name == self.interrupt
         verdict = "ABORTED" if interrupted else self.verdict(scenario.name)
         measurements, notes = CANNED[verdict]
+        measurements = list(measurements) + _growth(scenario, verdict)
         record = RunRecord(
-            scenario=scenario.to_mapping(), verdict=verdict, measurements=list(measurements),
+            scenario=scenario.to_mapping(), verdict=verdict, measurements=measurements,
             notes=list(notes), bus_logs={"host": "bus_host.blf"},
             timing=Timing(wall_s=0.01, bench_s=6.0, realtime_factor=600.0))
         (writer.directory / "bus_host.blf").write_bytes(b"")

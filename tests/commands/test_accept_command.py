@@ -20,6 +20,9 @@ REPORTS = ("report.html", "junit.xml", "summary.json")
 #: The default suite's runs: every built-in but example, sweeps expanded.
 SUITE_RUNS = [child.name for name in builtin_scenarios() if name != "example"
               for child in load_scenario(name).expand()]
+#: The sweeps' own records (sweep figures), each after its runs.
+SWEEP_RECORDS = [f"{name}[sweep]" for name in builtin_scenarios() if name != "example"
+                 and (s := load_scenario(name).sweep) is not None and s.figures]
 
 
 def summary(out: Path) -> dict[str, Any]:
@@ -38,7 +41,9 @@ def test_default_suite_writes_the_reports(fake_bench: Any, tmp_path: Path,
     for name in REPORTS:
         assert (out / name).is_file()
     data = summary(out)
-    assert data["outcome"] == "FAIL" and len(data["runs"]) == len(SUITE_RUNS)
+    assert data["outcome"] == "FAIL"
+    assert len(data["runs"]) == len(SUITE_RUNS) + len(SWEEP_RECORDS)
+    assert {r["scenario"] for r in data["runs"]} >= set(SWEEP_RECORDS)
     suite = ET.parse(out / "junit.xml").getroot().find("testsuite")
     assert suite is not None and suite.get("failures") == "1"
     html = (out / "report.html").read_text(encoding="utf-8")
@@ -47,7 +52,8 @@ def test_default_suite_writes_the_reports(fake_bench: Any, tmp_path: Path,
     assert "scenario" in stdout and "failing" in stdout and "wall s" in stdout
     fig8 = next(line for line in stdout.splitlines() if line.startswith("fig8_paper "))
     assert "FAIL" in fig8 and "plateau_force" in fig8
-    assert f"suite builtin: FAIL ({len(SUITE_RUNS) - 1} PASS, 1 FAIL)" in stdout
+    passed = len(SUITE_RUNS) - 1 + len(SWEEP_RECORDS)
+    assert f"suite builtin: FAIL ({passed} PASS, 1 FAIL)" in stdout
     assert all(str(out / name) in stdout for name in REPORTS)
 
 

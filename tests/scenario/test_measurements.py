@@ -225,6 +225,22 @@ def test_time_between_uses_the_first_to_event_after_the_from_event() -> None:
     assert evaluate(m, Series(), []).note == "event 'capture' did not occur"
 
 
+@pytest.mark.parametrize(("run_end", "verdict"), [(12.5, "FAIL"), (11.5, "ERROR")])
+def test_time_between_without_its_end_event_fails_once_the_limit_has_passed(
+        run_end: float, verdict: str) -> None:
+    """No latch 10 s after the capture is a FAIL once the run went on past those 10 s; a run
+    that ended sooner cannot tell (ERROR)."""
+    m = MeasurementSpec(name="d", kind="time_between", from_event="capture", to_event="latch",
+                        unit="s", high=10.0)
+    series = grid([0.0] * (round(run_end / DT) + 1))
+    result = evaluate(m, series, [Event("capture", 2.0, 40)])
+    assert result.verdict == verdict and result.value is None
+    if verdict == "FAIL":
+        assert result.window == (2.0, 12.0)
+        assert result.note == ("no 'latch' within 10 s of 'capture' (none in the 10.5 s the "
+                               "run went on)")
+
+
 def test_count_counts_named_events_in_the_window() -> None:
     log = EventLog()
     for t in (1.0, 2.0, 3.0):

@@ -105,8 +105,9 @@ def test_every_fault_ends_in_a_safe_stop_within_its_bound(hil_run_scenario, scen
 
 def _held_after_the_safe_stop(record: RunRecord) -> None:
     """Issue 13: once every axis is stopped and its brake holds (0x2F10 = 40 ms, plus one
-    SYNC), the tool tip does not move (stuck brakes: exactly no motion), and the record
-    has no docking event (seated, latch, lift-off) after the safe stop."""
+    SYNC), the tool tip does not move, and the record has no docking event (seated, latch,
+    lift-off) after the safe stop. Stuck brakes leave only rounding: the bound is a tenth of
+    one encoder count at the tip (2π/(4096·16000) rad × the 7.9 m arm = 0.76 µm)."""
     safe = next(e.t for e in record.events if e.name == "safe_stop")
     assert not [e.name for e in record.events
                 if e.t > safe and e.name in ("seated", "latch", "lift_off")]
@@ -117,4 +118,4 @@ def _held_after_the_safe_stop(record: RunRecord) -> None:
     tip = np.column_stack([series.column(k) for k in ("tool_x", "tool_y", "tool_z")])
     held = tip[t >= safe + 0.040 + 0.05]
     assert len(held) >= 10
-    assert float(np.abs(held - held[0]).max()) <= 1e-9
+    assert float(np.abs(held - held[0]).max()) <= 0.1 * 2 * np.pi / (4096 * 16000) * 7.914

@@ -96,10 +96,6 @@ VARIANTS: tuple[Variant, ...] = (
             "reel 2 mm/s: the 200 mm pull-in takes 100 s (> 70 s to the latch)",
             {"bench": {"plant_overrides": {"tighten_speed": 0.002}, "duration": 140.0}},
             ("capture_to_latch",)),
-    Variant("fig8_improved",
-            "the paper's law on the improved law's set-up: 320 N plateau and an 80 N swing",
-            {"controller": {"overrides": {"control": {"law": "paper"}}}},
-            ("peak_force", "post_seat_force")),
     Variant("bus_budget",
             "every bus at 20 kbit/s (a CiA 301 bit rate): 50 x the load at 1 Mbit/s (the host "
             "bus carries ~4.4 % there), so no cycle fits in the 50 ms period",
@@ -132,27 +128,40 @@ VARIANTS: tuple[Variant, ...] = (
             "SDO work holds its cycle loop ~2 s, the other Maestro's axes run dry and fault",
             {"controller": {"overrides": {"watch": {"on_reboot": "reconfigure"}}}},
             ("fault_to_safe_stop",)),
+    Variant("fault_sync",
+            "a controller whose SYNC-loss time-out (2 s) is longer than the 1.5 s gap: it "
+            "never trips, no safe stop follows the fault in the 0.075 s bound",
+            {"controller": {"overrides": {"timeouts": {"sync_loss": 2.0}}},
+             "stop": {"on": "duration"}, "bench": {"duration": 30.0},
+             "expect": {"exit": "running"}},
+            ("fault_to_safe_stop",)),
     Variant("fault_heartbeat",
             "a controller whose heartbeat consumer time is 1 s: about 1.05 s (> 0.4)",
             {"controller": {"overrides": {"timeouts": {"heartbeat": 1.0}}}},
             ("fault_to_safe_stop",)),
 )
 
+WORSE_LAW = ("the paper's law on the improved law's set-up with a 40 N/mm seat: the 320 N "
+             "plateau (> 100 N), a k·v·τ = 320 N post-seat swing (> 20 N), and at "
+             "k·τ/B = 1.0 a lightly damped loop that swings past ±5 N many times (> 2)")
+VARIANTS += tuple(
+    Variant(name, WORSE_LAW,
+            {"controller": {"overrides": {"control": {"law": "paper"}}},
+             "bench": {"plant_overrides": {"seat_stiffness": 4.0e4}}},
+            ("peak_force", "post_seat_force", "ringing"))
+    for name in ("fig8_improved", "improved_seat_error", "improved_delay", "improved_cable",
+                 "improved_speed"))
+NO_INTERLOCK = ("a docking mechanism without the reel interlock: the reel pulls the braked "
+                "arm on, the force climbs at k_cable·v = 80 N/s past 400 N, then the brakes "
+                "slip (~670 N) and the effector is dragged tens of mm")
+VARIANTS += tuple(
+    Variant(name, NO_INTERLOCK, {"bench": {"reel_interlock": False}},
+            ("force_after_stop", "arm_holds"))
+    for name in ("fault_drive", "fault_frame_loss", "fault_ft_dropout", "fault_heartbeat",
+                 "fault_reboot", "fault_sync"))
+
 #: Limits no variant violates yet, each with the reason (open items, not passes).
-NOT_YET: dict[tuple[str, str], str] = {
-    ("fig8_improved", "ringing"): "the paper law's post-seat decay makes at most 2 swings of "
-                                  "5 N; a ringing variant of the improved law is the law's own",
-}
-for _fault in ("fault_drive", "fault_frame_loss", "fault_heartbeat", "fault_reboot",
-               "fault_sync", "fault_ft_dropout"):
-    NOT_YET[(_fault, "force_after_stop")] = (
-        "the record ends 1 s after the controller's exit and the reel stops with the arm: "
-        "no set-up raises the force from ~320 N to 800 N in that second")
-    NOT_YET[(_fault, "no_lift_off")] = "as force_after_stop: 1200 N cannot be reached"
-for _fault in ("fault_sync",):
-    NOT_YET[(_fault, "fault_to_safe_stop")] = (
-        "the trip follows the frame that shows the fault in the same cycle; a slower "
-        "controller for this fault is not configurable yet")
+NOT_YET: dict[tuple[str, str], str] = {}
 
 
 def _limited(name: str) -> set[str]:
@@ -178,6 +187,9 @@ def _variant_scenario(variant: Variant, tmp_path: Path):  # type: ignore[no-unty
     base = load_scenario(variant.scenario)
     data = copy.deepcopy(thaw(base.to_mapping()))
     data = deep_merge(data, variant.overrides)
+    for whole in ("stop", "expect"):  # replaced, not merged: their keys depend on each other
+        if whole in variant.overrides:
+            data[whole] = copy.deepcopy(dict(variant.overrides[whole]))
     data["bench"]["plant"] = str(base.plant_path())
     data["controller"].setdefault("config", "default")
     if variant.topology_bitrate is not None:

@@ -5,12 +5,18 @@ description: >
   forwards the EMCY at once, the controller trips in the cycle that sees it and sends quick
   stop to every axis in that cycle's RPDOs, which the Maestros apply at the next SYNC:
   the bound is 2 SYNC periods (0.1 s) from the fault to every axis stopped.
+  After the stop the bench runs 15 s on (stop.after): the arm holds on its brakes and
+  the reel's interlock holds the cable, so the force stays at its value at the stop
+  (about the 320 N plateau) and the effector does not move. Without the interlock the
+  reel pulls the braked arm until the brakes slip (~670 N of cable force): both limits
+  fail (tests/scenarios/test_limits_can_fail.py). Lift-off needs 1200 N and is out of reach
+  of slipping brakes, so it is no longer a limit here.
 bench:
   plant: fig8_bench
   duration: 60.0
 controller:
   overrides: {control: {law: paper}}
-stop: {on: controller_exit}
+stop: {on: controller_exit, after: 15.0}
 expect: {exit: 4, trip: [emcy]}  # the drive's EMCY 0x8311, forwarded by its Maestro
 timeline:
   - at: {event: capture, offset: 20.0}
@@ -29,9 +35,18 @@ measurements:
     signal: contact_fz
     window: {from: {event: safe_stop}, to: end}
     unit: N
-    limits: {high: 800.0}
-    description: under the controller's contact-force limit once stopped (the reel stops too)
-  - name: no_lift_off
-    kind: count
-    signal: lift_off
-    limits: {high: 0}
+    limits: {high: 400.0}
+    reference: 320.0
+    description: >
+      held at its value at the stop (the plateau B*v = 320 N) + 25 %: the arm on its
+      brakes, the reel stopped by its interlock
+  - name: arm_holds
+    kind: peak_to_peak
+    signal: gap
+    window: {from: {event: safe_stop, offset: 0.1}, to: end}
+    unit: m
+    limits: {high: 0.001}
+    reference: 0.0
+    description: >
+      no motion once the brakes hold (0x2F10 engage delay 40 ms + a SYNC): under 1 mm, a
+      tenth of the latch tolerance (stuck brakes give exactly 0)
