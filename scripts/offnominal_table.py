@@ -67,10 +67,11 @@ def value(record: RunRecord, name: str) -> float:
 
 
 def variant_label(scenario: Scenario) -> str:
-    """'queue_depth=60' for 'improved_delay[bench.queue_depth=60]'; 'nominal' unswept."""
+    """'queue_depth=59' for 'improved_delay[bench.queue_depth=59]'; 'nominal' unswept."""
     if "[" not in scenario.name:
         return "nominal"
-    return scenario.name.split("[", 1)[1].rstrip("]").rsplit(".", 1)[-1]
+    key, _, val = scenario.name.split("[", 1)[1].rstrip("]").partition("=")
+    return f"{key.rsplit('.', 1)[-1]}={val}"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,11 +4,13 @@ description: >
   fig8_improved with a loop delay of 1 s or 3 s (Maestro queue 19 or 59 cycles + the cycle
   from the RPDO to the next SYNC, docs/harness.md "The loop delay") while the controller
   assumes 2 s +- 1 s. The feed-forward starts the longest delay (3 s) before the reel,
-  leads it at 50 mm/s to the seat band and crawls through it at 0.548 mm/s (the slowest
-  that stays ahead of a 5 mm/s reel). The seat is pressed v_c*tau deep before the push
-  is heard. Expected: peak = the 50 N pre-tension; after seating
-  k_seat*v_c*(tau + 3T) + 2 N = 8.3 N (1 s) and 19.3 N (3 s), under the 20 N target
-  (the bound for tau = 3 s with an instant approach is 14.3 N: docs/control.md).
+  leads it at 0.1 m/s to the seat band and crawls through it at 0.524 mm/s (the slowest
+  that stays ahead of a 5 mm/s reel). The seat is pressed v_c*(tau + delta) deep before
+  the push is heard (tau the queue's 0.95 / 2.95 s, delta = 0.68 s: docs/control.md).
+  Expected: after seating k_seat*v_c*(tau + delta) = 8.5 N (1 s) and 19.0 N (3 s), under
+  the 20 N target (the bound for a 3 s loop with an instant approach is 15 N); peak the
+  50 N pre-tension, plus the reel's pull over the capture's latency at 3 s (58-66 N).
+  Measured: 8.5 / 19.1 N, peaks 50.0 / 61.7 N.
 bench:
   plant: fig8_bench
   duration: 150.0
