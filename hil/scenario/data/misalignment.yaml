@@ -7,8 +7,9 @@ description: >
   laterally) yields a little and the docking must still latch. Expected: the lateral
   spring takes 8 mm x 10 N/mm = 80 N (the admittance yields 0.08 mm of it); the axial
   loop is fig8_paper's (peak ~336 N, plateau B*v = 320 N); the 200 mm pull-in at 4 mm/s
-  latches about 50 s after the capture (limit 70 s); the capture springs centre the tip
-  as it is pulled in (measured: 2 mm at the end), inside the 10 mm latch tolerance.
+  latches about 50 s after the capture (limit 70 s); the stiff lateral admittance keeps
+  the tip near its 8 mm offset (measured: 7.9 mm at the end), inside the 10 mm latch
+  tolerance.
 bench:
   plant: fig8_bench
   duration: 120.0
