@@ -36,6 +36,7 @@ import can
 import canopen
 
 from controller.config import AxisMapping, ControllerConfig, NodeConfig
+from controller.master.bus_guard import GuardedBus
 
 MASTER_NODE_ID = 0x7F  # the controller's own node id: its heartbeat is 0x77F
 NOTIFIER_CYCLE_S = 0.1  # s: canopen notifier read time-out (its stop waits up to this)
@@ -231,8 +232,10 @@ class Master:
     # -- connection ---------------------------------------------------------------------------
 
     def connect(self) -> None:
-        """Open the bus, load every node's EDS, start the controller's heartbeat."""
-        self.network.connect(**self._bus_kwargs)
+        """Open the bus (guarded: master/bus_guard.py), load every node's EDS, start the
+        controller's heartbeat."""
+        self.network.bus = GuardedBus(can.Bus(**self._bus_kwargs))
+        self.network.connect()
         for node in self.config.nodes:
             remote = canopen.RemoteNode(node.node_id, str(node.eds))
             remote.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
@@ -262,12 +265,21 @@ class Master:
             seen = self.sync_count
             return self._sync_seen.wait_for(lambda: self.sync_count > seen, timeout)
 
+    @property
+    def bus_lost(self) -> str | None:
+        """How the bus was lost (master/bus_guard.py), or None while it delivers frames."""
+        bus = self.network.bus
+        return bus.lost if isinstance(bus, GuardedBus) else None
+
     def close(self) -> None:
-        self.network.unsubscribe(SYNC_COB_ID, self._on_sync)
+        """Heartbeat stopped, bus shut down; never raises (a lost bus closes too)."""
+        with contextlib.suppress(KeyError, ValueError):  # never subscribed: never connected
+            self.network.unsubscribe(SYNC_COB_ID, self._on_sync)
         if self.heartbeat is not None:
             self.heartbeat.stop()
             self.heartbeat = None
-        self.network.disconnect()
+        if self.network.bus is not None:
+            self.network.disconnect()
 
     def __enter__(self) -> Master:
         return self

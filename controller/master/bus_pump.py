@@ -8,6 +8,9 @@ hop between a frame's arrival and the loop, no lock hand-off, no wake-up of a sl
 thread per cycle (0.1–0.3 ms each on a small virtual machine; docs/benchmarks.md). Every
 subscriber (BusWatch, CyclicIo, canopen's own) still gets every frame, in bus order.
 
+A bus that fails (master/bus_guard.py) ends every wait with `BusLostError`: the guard's
+`lost`, or an exception of an unguarded bus's `recv`, so no wait outlasts the bus.
+
 Where the loop does SDO work mid-run (a node reconfigured after a reboot), `threaded()`
 gives the notifier thread back for its duration. `wait_until` is the one wait both
 BusWatch and CyclicIo use: pumping when a pump is set, else on their condition.
@@ -23,6 +26,8 @@ from collections.abc import Callable, Iterator
 
 import can
 import canopen
+
+from controller.master.bus_guard import BusLostError, GuardedBus, describe
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +71,8 @@ class BusPump:
                 self.start()
 
     def wait_for(self, done: Callable[[], bool], timeout: float) -> bool:
-        """Read and dispatch frames until `done()` or `timeout` s of wall clock."""
+        """Read and dispatch frames until `done()` or `timeout` s of wall clock; raises
+        `BusLostError` when the bus fails."""
         if not self.pumping:
             raise RuntimeError("BusPump.wait_for while the notifier thread reads the bus")
         bus = self.network.bus
@@ -76,8 +82,13 @@ class BusPump:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return False
-            msg = bus.recv(remaining)
+            try:
+                msg = bus.recv(remaining)
+            except Exception as exc:  # an unguarded bus (a test's): the same loss
+                raise BusLostError(f"receive failed: {describe(exc)}") from exc
             if msg is None:
+                if isinstance(bus, GuardedBus) and bus.lost is not None:
+                    raise BusLostError(bus.lost)
                 continue
             for listener in listeners:
                 try:

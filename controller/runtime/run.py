@@ -14,6 +14,13 @@ The life of a run (exit codes in `ExitCode`, docs/control.md "Running"):
    cycle it was found; the loop keeps sending it until every axis reports stopped (or
    `SAFE_STOP_CONFIRM_S` of SYNC time), then shuts the bus down and exits 4 (trip) or 1.
 5. SIGINT / SIGTERM: the same safe stop, exit 130. Logs are flushed on every path.
+6. The bus fails (master/bus_guard.py: a receive raised, or the bus refused a frame):
+   a quick stop is handed to the bus once, if it still takes frames, and the run ends
+   at once with exit 5 and one line naming the loss; the cycle log gets its end line.
+
+The console reports a latched trip once: the trips found in the later cycles of the safe
+stop (the same reason, usually, every cycle) are counted by reason and summarised in the
+safe-stop line.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import math
 import signal
 import sys
 import threading
+from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -32,11 +40,15 @@ from pathlib import Path
 from types import FrameType
 from typing import IO, Any, TextIO
 
+import can
+
 from controller.config import ControllerConfig
 from controller.control.ft_processing import FtCalibration
 from controller.master import BootError, BusWatch, Master, RebootEvent
+from controller.master.bus_guard import BusLostError, describe
 from controller.master.bus_pump import BusPump
 from controller.runtime.cycle import (
+    CW_QUICK_STOP,
     ControlCycle,
     CycleInputs,
     CycleOutput,
@@ -56,7 +68,7 @@ class ExitCode(enum.IntEnum):
     USAGE = 2  # bad command line or configuration
     BOOT_FAILED = 3  # the bus is not what the configuration says
     SAFETY_TRIP = 4  # the safety supervisor stopped the arm
-    BUS_ERROR = 5  # the bus could not be opened or failed
+    BUS_ERROR = 5  # the bus could not be opened, or failed (was lost) while running
     INTERRUPTED = 130  # SIGINT / SIGTERM: safe stop, clean shutdown
 
 
@@ -164,17 +176,21 @@ class RunLoop:
         warm_up(self.config)
         try:
             self.master.connect()
-        except (OSError, ValueError, ImportError) as exc:
-            return self._result(ExitCode.BUS_ERROR, f"cannot open the bus: {exc}", 0, "boot")
-        except Exception as exc:  # python-can's CanError and interface errors
-            return self._result(ExitCode.BUS_ERROR, f"cannot open the bus: {exc}", 0, "boot")
+        except Exception as exc:  # python-can's CanError, OSError, interface errors
+            return self._result(ExitCode.BUS_ERROR, f"cannot open the bus: {describe(exc)}",
+                                0, "boot")
         try:
             say(f"booting {len(self.config.nodes)} nodes, {len(self.config.axes)} axes "
                 f"({self.config.name})")
             try:
                 self.master.boot()
                 calibration = self._calibration()
-            except BootError as exc:
+            except (BootError, can.CanError) as exc:
+                lost = self.master.bus_lost  # no answer because there is no bus any more
+                if lost is not None or isinstance(exc, can.CanError):
+                    why = lost or f"a frame was refused: {describe(exc)}"
+                    return self._result(ExitCode.BUS_ERROR,
+                                        f"bus lost: {why} (during the boot)", 0, "boot")
                 return self._result(ExitCode.BOOT_FAILED, f"boot failed: {exc}", 0, "boot")
             if self._stop.reason:
                 return self._result(ExitCode.INTERRUPTED, self._stop.reason, 0, "boot")
@@ -217,6 +233,8 @@ class RunLoop:
         confirm_until: int | None = None
         out: CycleOutput | None = None
         sync_lost = False
+        trip_reported = False
+        later_trips: Counter[str] = Counter()  # trips after the first, by reason
         try:
             while True:
                 n = self._next_sync(watch, last)
@@ -256,7 +274,12 @@ class RunLoop:
                 for tr in out.transitions:
                     say(f"{tr['from']} → {tr['to']}: {tr['reason']}", tr["cycle"], tr["t"])
                 for trip in out.trips:
-                    say(f"SAFETY TRIP {trip.reason.name.lower()}: {trip.detail}", k, t)
+                    name = trip.reason.name.lower()
+                    if trip_reported:
+                        later_trips[name] += 1  # latched: reported once, then counted
+                    else:
+                        say(f"SAFETY TRIP {name}: {trip.detail}", k, t)
+                        trip_reported = True
                 if out.quick_stop and not was_stopped:
                     say("quick stop sent to every axis", k, t)
                     confirm_until = k + math.ceil(SAFE_STOP_CONFIRM_S / config.period)
@@ -267,17 +290,36 @@ class RunLoop:
                     if all(stopped) or k >= confirm_until or sync_lost or self._stop.reason:
                         detail = "every axis stopped" if all(stopped) else (
                             "not every axis confirmed stopped")
-                        say(f"safe stop: {detail}", k, t)
+                        say(f"safe stop: {detail}{_summary(later_trips)}", k, t)
                         return self._finish(cycle, io, self._stop_code(cycle), "", k)
                 elif cycle.finished:
                     return self._finish(cycle, io, ExitCode.DONE, "docking done", k)
                 last = n
                 sync_lost = False
+        except (BusLostError, can.CanError) as exc:  # can.CanError: the bus refused a set-point
+            k = 0 if first is None else last - first
+            how = str(exc) if isinstance(exc, BusLostError) else f"a frame was refused: {exc}"
+            return self._bus_lost(cycle, io, out, k, how)
         finally:
             watch.pump = io.pump = self._pump = None
             pump.stop()
             io.stop()
             watch.stop()
+
+    def _bus_lost(self, cycle: ControlCycle, io: Any, out: CycleOutput | None, k: int,
+                  how: str) -> RunResult:
+        """The bus failed: one quick stop handed to it if it still takes frames (at the
+        last set-point), the end line, exit 5. No wait: nothing can be confirmed."""
+        n = len(self.config.axes)
+        positions = out.positions if out is not None else (0,) * n
+        try:
+            io.send((CW_QUICK_STOP,) * n, positions)
+            stop = "quick stop handed to the bus"
+        except can.CanError:
+            stop = "the bus takes no frames: no quick stop sent"
+        reason = f"bus lost: {how}; {stop}"
+        return self._result(ExitCode.BUS_ERROR, reason, k, cycle.state,
+                            where=(k, k * self.config.period))
 
     def _next_sync(self, watch: BusWatch, last: int) -> int | None:
         """The next SYNC count, None after timeouts.sync_loss (or at once on a signal)."""
@@ -321,10 +363,20 @@ class RunLoop:
             reason = (f"{trip.reason.value}: {trip.detail}" if trip is not None
                       else cycle.sequence.abort_reason or cycle.abort_reason
                       or self._stop.reason or cycle.state)
-        self.log.write({"event": "end", "exit_code": int(code), "reason": reason,
-                        "cycle": k, "state": cycle.state})
         return self._result(code, reason, k, cycle.state)
 
-    def _result(self, code: ExitCode, reason: str, cycles: int, state: str) -> RunResult:
-        self.console.say(f"exit {int(code)} ({code.name.lower()}): {reason}")
+    def _result(self, code: ExitCode, reason: str, cycles: int, state: str,
+                where: tuple[int, float] | None = None) -> RunResult:
+        """Every exit: the cycle log's end line, the console's exit line."""
+        self.log.write({"event": "end", "exit_code": int(code), "reason": reason,
+                        "cycle": cycles, "state": state})
+        cycle, t = where if where is not None else (None, None)
+        self.console.say(f"exit {int(code)} ({code.name.lower()}): {reason}", cycle, t)
         return RunResult(code, reason, cycles, state)
+
+
+def _summary(later: Counter[str]) -> str:
+    """The trips after the first, by reason: `; later trips: heartbeat_lost ×20`."""
+    if not later:
+        return ""
+    return "; later trips: " + ", ".join(f"{name} ×{n}" for name, n in later.most_common())
