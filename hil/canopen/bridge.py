@@ -65,12 +65,22 @@ def _quiet_vanished_client(args: threading.ExceptHookArgs) -> None:
     reset) when its client process exits mid-stream, and prints a traceback although a
     controller that stops is normal on a bench. Only that case is logged at debug level;
     everything else goes to the previous hook."""
-    target = getattr(args.thread, "_target", None)
     if (isinstance(args.exc_value, BrokenPipeError | ConnectionResetError)
-            and getattr(target, "__name__", "") == "_send_to_client"):
-        log.debug("bridge: a client went away while frames were sent to it")
+            and _runs_send_to_client(args.thread)):
+        log.debug("bridge: a client went away while frames were sent to it: %s",
+                  args.exc_value)
         return
     _previous_excepthook(args)
+
+
+def _runs_send_to_client(thread: threading.Thread | None) -> bool:
+    """Whether `thread` is python-can-remote's forwarder. Its target is gone by the time
+    the hook runs (Thread.run deletes it), so the name threading gives a thread with an
+    unnamed target, `Thread-N (_send_to_client)`, says it."""
+    target = getattr(thread, "_target", None)
+    name = getattr(thread, "name", "") or ""
+    return (getattr(target, "__name__", "") == "_send_to_client"
+            or name.endswith("(_send_to_client)"))
 
 
 def _install_quiet_hook() -> None:

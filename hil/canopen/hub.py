@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import can
 
 from .bridge_direct import AttachedBus
+from .bus_loss import RecvFailures
 
 if TYPE_CHECKING:
     from .loop import EmulationLoop
@@ -80,7 +81,14 @@ class FrameHub:
     ``loop.call``/``loop.call_soon``. Counters: ``sync_count`` (SYNC frames seen, sent or
     received: the cycle number of fault records), ``frames_tx``, ``frames_rx``,
     ``error_frames`` (error frames read from the bus), ``bus_errors`` (exceptions of
-    ``bus.recv``), ``send_errors`` (exceptions of ``bus.send``).
+    ``bus.recv``), ``send_errors`` (exceptions of ``bus.send``; ``frames_tx`` counts a
+    frame whether the bus took it or not: ``frames_tx - send_errors`` reached the bus).
+
+    A bus whose ``recv`` keeps failing for ``bus_loss.BUS_LOSS_S`` of wall clock with no
+    successful ``recv`` in between is lost (a bridge that went away, an interface taken
+    down): ``bus_lost`` then says how, for the owner to act on (``hil device`` exits);
+    shorter hiccups are only counted. Either is logged at debug level: the owner reports
+    what matters, once.
 
     Frames from the bus are re-stamped with bench time when dispatched, so every frame a tap
     sees carries bench time in ``msg.timestamp`` (s). Handlers and taps must not modify the
@@ -114,6 +122,7 @@ class FrameHub:
         self.error_frames = 0
         self.bus_errors = 0
         self.send_errors = 0
+        self.bus_lost: str | None = None
         self._poll_s = poll_s
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
@@ -268,7 +277,7 @@ class FrameHub:
             except Exception as exc:  # closed bus, full queue, bus-off: count, keep going
                 self.send_errors += 1
                 if self.send_errors == 1 or self.send_errors % 1000 == 0:
-                    log.warning(
+                    log.debug(
                         "hub %s: bus.send failed (%d so far): %s", self.name, self.send_errors, exc
                     )
 
@@ -287,6 +296,7 @@ class FrameHub:
     def _read_bus(self) -> None:
         bus, put, receive, stop = self.bus, self.loop.inbox.put, self.receive, self._stop
         poll = self._poll_s
+        failures = RecvFailures()
         while not stop.is_set():
             try:
                 msg = bus.recv(poll)
@@ -294,12 +304,14 @@ class FrameHub:
                 if stop.is_set():
                     break
                 self.bus_errors += 1
+                self.bus_lost = failures.failed(exc)
                 if self.bus_errors == 1 or self.bus_errors % 1000 == 0:
-                    log.warning(
+                    log.debug(
                         "hub %s: bus.recv failed (%d so far): %s", self.name, self.bus_errors, exc
                     )
                 stop.wait(min(poll, 0.01))  # do not spin on a broken bus
                 continue
+            failures.ok()
             if msg is not None:
                 put((receive, msg))
 

@@ -45,6 +45,7 @@ from hil.devices import DEVICE_KINDS, UnknownDeviceKindError, device_kind
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
+EXIT_BUS = 5  # the bus could not be opened, or was lost (docs/cli.md "Exit codes")
 
 PROG = "hil device"
 #: CiA 301 objects every EDS must have (device type, error register, identity).
@@ -117,7 +118,7 @@ def run(
         try:
             bus = open_bus(config)
         except BusOpenError as exc:
-            return _error(str(exc), EXIT_FAILED)
+            return _error(str(exc), EXIT_BUS)
         try:
             return _serve(args, node_cls, builder, od, eds, config, bus, stop, out, log_file)
         finally:
@@ -271,7 +272,8 @@ def _serve(
             loop.call(node.power_on)
             print(f"{PROG}: {args.kind} node {args.node_id} on {config}, EDS {eds}, {beat}; "
                   "real time; Ctrl-C to stop", file=out, flush=True)
-            _pump(lines, stop, out if args.verbose else None, log_file)
+            _pump(lines, stop, out if args.verbose else None, log_file,
+                  lost=lambda: hub.bus_lost is not None)
         except KeyboardInterrupt:
             pass
         finally:
@@ -279,8 +281,14 @@ def _serve(
                 restore()
             loop.stop()
         _drain(lines, out if args.verbose else None, log_file)
-        print(f"{PROG}: stopped after {time.monotonic() - t0:.1f} s; {hub.frames_tx} frames "
-              f"sent, {hub.frames_rx} received", file=out, flush=True)
+        counts = (f"{hub.frames_tx - hub.send_errors} frames sent"
+                  + (f" ({hub.send_errors} more not taken by the bus)" if hub.send_errors else "")
+                  + f", {hub.frames_rx} received")
+        if hub.bus_lost is not None:
+            return _error(f"bus {config} lost after {time.monotonic() - t0:.1f} s: "
+                          f"{hub.bus_lost}; {counts}", EXIT_BUS)
+        print(f"{PROG}: stopped after {time.monotonic() - t0:.1f} s; {counts}", file=out,
+              flush=True)
     finally:
         loop.close()
     if loop.errors:
@@ -297,9 +305,11 @@ def _pump(
     stop: threading.Event,
     out: TextIO | None,
     log_file: IO[str] | None,
+    lost: Callable[[], bool] = lambda: False,
 ) -> None:
-    """Write frame lines as they come until ``stop`` is set (short waits: Ctrl-C works)."""
-    while not stop.is_set():
+    """Write frame lines as they come until ``stop`` is set or the bus is ``lost``
+    (short waits: Ctrl-C works, a lost bus ends it within ``_WAKE_S``)."""
+    while not stop.is_set() and not lost():
         try:
             line = lines.get(timeout=_WAKE_S)
         except queue.Empty:

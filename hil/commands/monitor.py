@@ -27,6 +27,7 @@ from typing import Any, TextIO
 
 import can
 
+from hil.canopen.bus_loss import BusLostError, RecvFailures
 from hil.canopen.busconfig import (
     BusConfig,
     BusConfigError,
@@ -45,6 +46,7 @@ __all__ = ["LiveView", "load_topology_arg", "register", "run", "watch"]
 
 EXIT_OK = 0
 EXIT_USAGE = 2
+EXIT_BUS = 5  # the bus could not be opened, or was lost (docs/cli.md "Exit codes")
 
 PROG = "hil monitor"
 CLEAR_SCREEN = "\x1b[H\x1b[2J"  # cursor home, erase display
@@ -140,7 +142,8 @@ def run(
     stop: threading.Event | None = None,
     out: TextIO | None = None,
 ) -> int:
-    """The command: exit code 0 after --duration, Ctrl-C, SIGTERM or `stop`; 2 on bad input.
+    """The command: exit code 0 after --duration, Ctrl-C, SIGTERM or `stop`; 2 on bad input;
+    5 when the bus cannot be opened or is lost (one line each).
 
     Tests and a bench call it from a thread with their own `stop` event and `out`.
     """
@@ -159,7 +162,7 @@ def run(
         bus = open_bus(config)
     except BusOpenError as exc:
         return _error(f"{_what(args, 'channel')} {config.channel!r} (interface "
-                      f"{config.interface!r}): {exc}")
+                      f"{config.interface!r}): {exc}", EXIT_BUS)
     except KeyboardInterrupt:
         return EXIT_OK
     try:
@@ -174,6 +177,8 @@ def run(
                   logger=logger, out=out, stop=stop)
         except KeyboardInterrupt:
             pass  # Ctrl-C is the normal way to stop
+        except BusLostError as exc:
+            return _error(f"bus {config} lost: {exc}", EXIT_BUS)
         except BrokenPipeError:  # `hil monitor | head`: the reader left; that is a stop too
             _silence_stdout(out)
         finally:
@@ -200,7 +205,8 @@ def watch(
     """Receive, feed, redraw until `duration`, `stop` or Ctrl-C; returns frames received.
 
     KeyboardInterrupt propagates to the caller (which owns the bus and the logger).
-    Without `stop`, in the main thread, SIGTERM stops it like Ctrl-C.
+    Without `stop`, in the main thread, SIGTERM stops it like Ctrl-C. A bus whose `recv`
+    keeps failing (hil/canopen/bus_loss.py) raises `BusLostError`.
     """
     out = sys.stdout if out is None else out
     tty = is_tty(out)
@@ -211,6 +217,7 @@ def watch(
     end = start + (duration if duration is not None else (refresh if once else float("inf")))
     next_draw = start + refresh
     frames = 0
+    failures = RecvFailures()
     try:
         while not stop.is_set():
             now = time.monotonic()
@@ -220,7 +227,15 @@ def watch(
                 _draw(view, out, tty)
                 next_draw = max(next_draw + refresh, now + refresh / 2)
             wake = min(end, next_draw if not once else end)
-            msg = bus.recv(timeout=max(0.0, min(_WAKE_S, wake - now)))
+            try:
+                msg = bus.recv(timeout=max(0.0, min(_WAKE_S, wake - now)))
+            except Exception as exc:  # an interface's own failure: a hiccup, or the end
+                lost = failures.failed(exc)
+                if lost is not None:
+                    raise BusLostError(lost) from None
+                stop.wait(0.01)  # do not spin on a broken bus
+                continue
+            failures.ok()
             if msg is None:
                 continue
             frames += 1
@@ -344,6 +359,6 @@ def _silence_stdout(out: TextIO) -> None:
 
 
 
-def _error(message: str) -> int:
+def _error(message: str, code: int = EXIT_USAGE) -> int:
     print(f"{PROG}: error: {message}", file=sys.stderr, flush=True)
-    return EXIT_USAGE
+    return code

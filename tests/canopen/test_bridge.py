@@ -324,3 +324,82 @@ def test_hil_bridge_refuses_public_host_without_flag() -> None:
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "'0.0.0.0'" in result.stderr and "--allow-non-loopback" in result.stderr
+
+
+# -- a peer's death is an expected event (issue 14) ----------------------------------------------
+
+
+def test_the_quiet_hook_knows_the_forwarder_after_its_target_is_gone(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    """Thread.run deletes its target before the excepthook runs: the forwarder is known by
+    the name threading gives it; any other thread's exception still reaches the old hook."""
+    from hil.canopen import bridge as bridge_module
+
+    passed: list[str] = []
+    monkeypatch.setattr(bridge_module, "_previous_excepthook",
+                        lambda args: passed.append(args.thread.name))
+    monkeypatch.setattr(threading, "excepthook", bridge_module._quiet_vanished_client)
+
+    def _send_to_client() -> None:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def other() -> None:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    caplog.set_level("DEBUG", logger="hil.canopen.bridge")
+    for target in (_send_to_client, other):
+        thread = threading.Thread(target=target)
+        thread.start()
+        thread.join()
+    assert len(passed) == 1 and passed[0].endswith("(other)")
+    gone = [r for r in caplog.records if "went away" in r.getMessage()]
+    assert len(gone) == 1 and gone[0].levelname == "DEBUG"
+
+
+# A client that never reads: the bridge's writes to it pile up in the socket buffers, so a
+# SIGKILL resets the connection under its forwarder (the traceback of issue 14).
+_DEAF_PEER = ("import can, sys, time; bus = can.Bus(interface='remote', channel=sys.argv[1], "
+              "ignore_config=True); print('ready', flush=True); time.sleep(600)")
+
+
+def test_hil_bridge_prints_nothing_when_a_peer_is_sigkilled() -> None:
+    """Frames flow to a peer process that does not read them and is SIGKILLed; the bridge
+    goes on forwarding (200 frames from one client to another after the kill, each also
+    for the dead peer) and prints no traceback."""
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "bridge"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peer: subprocess.Popen[str] | None = None
+    try:
+        assert proc.stdout is not None
+        url = proc.stdout.readline().strip().removeprefix("channel: ")
+        sender = can.Bus(interface="remote", channel=url, ignore_config=True)
+        probe = can.Bus(interface="remote", channel=url, ignore_config=True)
+        try:
+            peer = subprocess.Popen([sys.executable, "-c", _DEAF_PEER, url],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            assert peer.stdout is not None and peer.stdout.readline().strip() == "ready"
+            flood = std(0x202, bytes(8))
+            for _ in range(5000):
+                sender.send(flood)
+            peer.kill()
+            peer.wait(10)
+            seen = 0
+            deadline = time.monotonic() + 30
+            while seen < 200 and time.monotonic() < deadline:
+                sender.send(std(0x201, seen.to_bytes(4, "little")))
+                while (msg := probe.recv(0.5)) is not None and msg.arbitration_id != 0x201:
+                    pass  # the flood
+                seen += msg is not None
+            assert seen == 200
+        finally:
+            close_bus(sender)
+            close_bus(probe)
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        assert "Traceback" not in err and "Error" not in err, err
+    finally:
+        for p in (peer, proc):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.communicate()
