@@ -113,14 +113,24 @@ class CycleLog:
             self._file = None
 
 
+class _BootInterruptedError(BaseException):  # as KeyboardInterrupt: no `except Exception` holds it
+    """A signal during the boot: nothing moves yet, so the boot just ends (exit 130)."""
+
+
 class _Stop:
-    """Set by a signal handler; the loop checks it once per cycle."""
+    """Set by a signal handler; the loop checks it once per cycle. During the boot
+    (`booting`) the handler raises instead: the boot's waits (boot-ups, SDO answers) would
+    otherwise hold a SIGTERM for up to timeouts.boot."""
 
     def __init__(self) -> None:
         self.reason: str | None = None
+        self.booting = False
 
     def handler(self, signum: int, _frame: FrameType | None) -> None:
         self.reason = f"interrupted by {signal.Signals(signum).name}"
+        if self.booting:
+            self.booting = False  # once: the shutdown that follows is not interrupted
+            raise _BootInterruptedError(self.reason)
 
 
 @contextmanager
@@ -183,8 +193,14 @@ class RunLoop:
             say(f"booting {len(self.config.nodes)} nodes, {len(self.config.axes)} axes "
                 f"({self.config.name})")
             try:
-                self.master.boot()
-                calibration = self._calibration()
+                self._stop.booting = True
+                try:
+                    self.master.boot()
+                    calibration = self._calibration()
+                finally:
+                    self._stop.booting = False
+            except _BootInterruptedError as exc:
+                return self._result(ExitCode.INTERRUPTED, str(exc), 0, "boot")
             except (BootError, can.CanError) as exc:
                 lost = self.master.bus_lost  # no answer because there is no bus any more
                 if lost is not None or isinstance(exc, can.CanError):

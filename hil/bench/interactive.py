@@ -48,6 +48,7 @@ _EOF = None  # the reader's sentinel: end of input
 _WAKE_S = 0.1  # longest wait of the session loop: Ctrl-C and stop stay responsive
 _READY_POLL_S = 0.05
 _CALL_TIMEOUT_S = 5.0
+EXIT_BUS = 5  # the host bus could not be opened or was lost (docs/cli.md "Exit codes")
 _RECENT = 5  # command results kept on the screen
 
 
@@ -233,6 +234,7 @@ class BenchSession:
         self.faults = BenchFaults(self.bench)
         self.live: LiveView | None = None
         self.control_seen = False  # the controller's first set-point RPDO was seen
+        self.bus_lost: str | None = None  # how the host bus was lost (the session ends, 5)
         self.recent: deque[str] = deque(maxlen=_RECENT)
         self._ready = threading.Event()
         self._lines: queue.SimpleQueue[str | None] = queue.SimpleQueue()
@@ -325,6 +327,10 @@ class BenchSession:
                 return "stopped"
             if not self._thread.is_alive():
                 return "the bench ended"
+            lost = self._host_bus_lost()
+            if lost is not None:
+                self.bus_lost = lost
+                return f"host bus lost: {lost}"
             if self.duration is not None and self.bench_time() >= self.duration:
                 return f"duration {self.duration:g} s"
             try:
@@ -393,8 +399,19 @@ class BenchSession:
         for name, path in result.bus_logs.items():
             size = path.stat().st_size if path.exists() else 0
             self._say(f"bus log {name}: {path} ({size} bytes)")
-        code = 1 if result.errors and not result.interrupted else 0
+        if self.bus_lost is not None:
+            code = EXIT_BUS
+        else:
+            code = 1 if result.errors and not result.interrupted else 0
         return SessionReport(result, code, reason)
+
+    def _host_bus_lost(self) -> str | None:
+        """How the host bus was lost (its hub's reader: hil/canopen/bus_loss.py), if it was."""
+        arm = self.bench.arm
+        if arm is None:
+            return None
+        hub = arm.hubs.get(self.bench.settings.topology.host_bus)
+        return None if hub is None else hub.bus_lost
 
     # -- output ------------------------------------------------------------------------------
 

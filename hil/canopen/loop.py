@@ -32,6 +32,7 @@ from typing import Any, Literal, TypeVar
 
 import can
 
+from .busconfig import close_bus
 from .clock import BenchClock, Timer
 from .hub import SYNC_COB_ID, Direction, FrameHub
 
@@ -786,10 +787,7 @@ class EmulationLoop:
         for hub in self.hubs.values():
             hub.close()
         for bus in self._owned_buses:
-            try:
-                bus.shutdown()
-            except Exception as exc:
-                log.warning("shutting down %r failed: %s", bus, exc)
+            close_bus(bus)  # never raises: a bus whose peer has gone closes too
         self._owned_buses.clear()
 
     def __enter__(self) -> EmulationLoop:

@@ -35,7 +35,15 @@ from typing import Any, TextIO
 
 from hil.bench.interactive import BenchSession
 from hil.bench.session import build_settings
-from hil.canopen.busconfig import BusConfig, BusConfigError, add_bus_arguments, config_from_args
+from hil.canopen.busconfig import (
+    BusConfig,
+    BusConfigError,
+    BusOpenError,
+    add_bus_arguments,
+    close_bus,
+    config_from_args,
+    open_bus,
+)
 from hil.commands.monitor import UsageError as MonitorUsageError
 from hil.commands.monitor import load_topology_arg
 from hil.plant.reference import DATA_DIR as PLANT_DIR
@@ -47,6 +55,7 @@ __all__ = ["DEFAULT_SCENARIO", "register", "run"]
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
+EXIT_BUS = 5  # the host bus could not be opened, or was lost (docs/cli.md "Exit codes")
 
 PROG = "hil bench"
 DEFAULT_SCENARIO = "fig8_paper"
@@ -106,7 +115,7 @@ def run(
     stop: threading.Event | None = None,
 ) -> int:
     """The command: 0 after quit / end of input / Ctrl-C / --duration, 1 if the bench
-    failed, 2 on bad input."""
+    failed, 2 on bad input, 5 when the host bus cannot be opened or is lost."""
     out = sys.stdout if out is None else out
     try:
         _check_numbers(args)
@@ -118,6 +127,11 @@ def run(
         return _error(str(exc), EXIT_USAGE)
     except (OSError, ValueError) as exc:  # an unreadable plant file, a log dir not writable
         return _error(f"{type(exc).__name__}: {exc}", EXIT_USAGE)
+    if host_bus is not None:
+        try:  # before the bench is built: a bus nobody serves is one line, exit 5
+            close_bus(open_bus(host_bus))
+        except BusOpenError as exc:
+            return _error(f"host bus {host_bus}: {exc}", EXIT_BUS)
     # --duration is the session's (from the moment the bench is up); the bench runs on
     settings = dataclasses.replace(
         settings, start_controller=False, mode="realtime", host_bus=host_bus,
@@ -139,6 +153,9 @@ def run(
         report = session.run()
     except KeyboardInterrupt:  # Ctrl-C during the shutdown itself: the bench closes anyway
         return EXIT_OK
+    if session.bus_lost is not None:
+        label = "bridge" if host_bus is None else str(host_bus)
+        return _error(f"host bus {label} lost: {session.bus_lost}", EXIT_BUS)
     return report.exit_code
 
 

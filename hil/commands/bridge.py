@@ -16,8 +16,8 @@ from typing import Any
 from hil.canopen.bridge import DEFAULT_HOST, LoopbackBridge
 
 EXIT_OK = 0
-EXIT_BIND_FAILED = 1
 EXIT_USAGE = 2
+EXIT_BIND_FAILED = 5  # the bus cannot be served: docs/cli.md "Exit codes" (the bus class)
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:

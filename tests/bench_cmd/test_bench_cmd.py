@@ -249,6 +249,23 @@ def test_bad_input_is_one_line_and_exit_2(argv: list[str], message: str, tmp_pat
     assert len(err.strip().splitlines()) == 1
 
 
+def test_a_bench_that_fails_is_exit_1(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                     channel: str) -> None:
+    """The bench itself failing (here its run raises before anything is up) is exit 1
+    with the error named (docs/cli.md "Exit codes")."""
+    from hil.bench import runner
+
+    def broken(self: runner.Bench) -> None:
+        raise RuntimeError("no plant today")
+
+    monkeypatch.setattr(runner.Bench, "run", broken)
+    args = build_parser().parse_args(["bench", "--no-view", "-i", "virtual", "-c", channel,
+                                      "--log-dir", str(tmp_path)])
+    out = Capture()
+    assert bench_cmd.run(args, stdin=LineFeed(), out=out) == 1
+    assert "hil bench: error: bench: RuntimeError: no plant today" in out.text()
+
+
 # -- the FaultTarget on its own: a stand-in bench ---------------------------------------------
 
 

@@ -315,7 +315,7 @@ def test_hil_bridge_port_in_use_is_an_error(bridge: LoopbackBridge) -> None:
         [sys.executable, "-m", "hil.cli", "bridge", "--port", str(bridge.port)],
         capture_output=True, text=True, timeout=60,
     )
-    assert result.returncode == 1
+    assert result.returncode == 5
     assert f"cannot listen on 127.0.0.1:{bridge.port}" in result.stderr
 
 

@@ -421,3 +421,32 @@ def test_bad_eds_through_the_command_line(tmp_path: Any) -> None:
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and f"--eds {bad}: not a readable CiA 306 EDS file" in lines[0], lines
     assert proc.stdout == ""
+
+
+def test_node_code_exception_is_exit_1(monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """Node code that raises (here its NMT hook) does not stop the device; it is named when
+    the device stops, and the exit code is 1 (docs/cli.md "Exit codes")."""
+    import can
+
+    from hil.canopen.nmt import NmtState
+    from hil.canopen.node import EmulatedNode
+
+    def broken(self: EmulatedNode, old: Any, new: Any) -> None:
+        if new is NmtState.OPERATIONAL:  # not at the power-on boot: at the NMT start
+            raise RuntimeError("node bug")
+
+    monkeypatch.setattr(EmulatedNode, "on_nmt_state", broken)
+    device = _ThreadDevice(["device", "generic", "--node-id", "5", "--heartbeat", "20"])
+    device.start()
+    try:
+        wait_banner(device)
+        with can.Bus(**device.bus_kwargs) as bus:
+            bus.send(can.Message(arbitration_id=0x000, data=b"\x01\x05", is_extended_id=False))
+            # the state is set before the hook runs: an operational heartbeat means it ran
+            wait_for(lambda: (m := bus.recv(0.5)) is not None and m.arbitration_id == 0x705
+                     and bytes(m.data) == b"\x05", 10.0)
+        assert device.stop() == 1
+        assert "exception(s) in node code; first:" in capsys.readouterr().err
+    finally:
+        device.close()
