@@ -242,10 +242,11 @@ class ArmRig:
         return dataclasses.replace(config, **sections)
 
     def controller(self, config: ControllerConfig, log: Path, *, hold: bool = True,
-                   max_time: float = 20.0) -> ControllerRun:
+                   max_time: float = 20.0, console: Console | None = None) -> ControllerRun:
         return ControllerRun(RunLoop(
             config, bus={"interface": "virtual", "channel": self.channel},
-            console=Console(quiet=True), cycle_log=log, hold=hold, max_time=max_time,
+            console=console or Console(quiet=True), cycle_log=log, hold=hold,
+            max_time=max_time,
         ), log)
 
     def close(self) -> None:

@@ -26,8 +26,10 @@ previous test's quick stop) and `ArmRig.heal` undoes the test's faults.
 
 from __future__ import annotations
 
+import io
 import itertools
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +54,7 @@ from run_rig import SYNC as SYNC_ID
 
 from controller.config import ControllerConfig, load_config
 from controller.control.safety import TripReason
-from controller.runtime.run import ExitCode
+from controller.runtime.run import Console, ExitCode
 from hil.canopen.faults import SYNC, FaultRule
 
 # One bench at a time across xdist workers (tox: --dist loadgroup): real-time runs need
@@ -97,11 +99,12 @@ class Trial:
 def trial(rig: ArmRig, tmp_path: Path, config: ControllerConfig,
           inject: Callable[[], None] | None,
           *, hold: bool = True, state: str = "hold",
-          reason: TripReason | None = None) -> Trial:
+          reason: TripReason | None = None, console: Console | None = None) -> Trial:
     """A controller run on the rig: wait for `state`, a few cycles, `inject` (None: the
     run trips by itself), the exit (which must be the trip for `reason`, if given:
     checked first, for a clear failure)."""
-    run = rig.controller(config, tmp_path / "cycles.jsonl", hold=hold).start()
+    run = rig.controller(config, tmp_path / "cycles.jsonl", hold=hold,
+                         console=console).start()
     run.wait_state(state)
     injected = time.time()
     if inject is not None:
@@ -114,6 +117,20 @@ def trial(rig: ArmRig, tmp_path: Path, config: ControllerConfig,
         assert finished.result.reason.startswith(f"{reason.value}: "), (
             finished.result, [line["trips"] for line in run.lines() if line.get("trips")][:1])
     return Trial(run, finished, Timeline(rig.recorder.frames()), injected)
+
+
+def assert_trip_reported_once(t: Trial, console: str) -> None:
+    """The latched trip is one console line; the trips of the later cycles (the cycle
+    log has them all) are counted by reason in the safe-stop line (issue 14)."""
+    lines = console.splitlines()
+    assert sum("SAFETY TRIP" in line for line in lines) == 1, console
+    trips = [trip["reason"] for line in t.run.lines() for trip in line.get("trips", ())]
+    later = Counter(trips[1:])
+    assert len(trips) > 1, trips  # a latched reason: found again in the next cycles
+    safe_stop = [line for line in lines if "safe stop:" in line]
+    assert len(safe_stop) == 1, console
+    for name, n in later.items():
+        assert f"{name} ×{n}" in safe_stop[0], (safe_stop, later)
 
 
 def assert_tripped(rig: ArmRig, t: Trial, reason: TripReason) -> None:
@@ -265,9 +282,11 @@ def test_heartbeat_lost_trips_in_the_cycle_its_age_crosses_the_timeout(
     config = rig.config(timeouts={"heartbeat": load_config().timeouts.heartbeat})
     assert config.timeouts.heartbeat == 0.3
     node = rig.node("ft_base")
+    console = io.StringIO()
     t = trial(rig, tmp_path, config,
               lambda: rig.inject(node, "silence_heartbeat", on=True),
-              reason=TripReason.HEARTBEAT_LOST)
+              reason=TripReason.HEARTBEAT_LOST, console=Console(stream=console))
+    assert_trip_reported_once(t, console.getvalue())
     tl = t.timeline
     hb = HEARTBEAT_BASE + FT_BASE
     last = tl.find_last(lambda m: m.arbitration_id == hb)
