@@ -88,7 +88,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Boot the devices of the configuration, then run one control cycle "
         "per SYNC: F/T sample, bias and lever arm, admittance law, IK, set-points to the "
         "Maestros. Exit codes: 0 done, 1 aborted, 2 bad input, 3 boot failed, "
-        "4 safety trip, 5 bus error, 130 interrupted.",
+        "4 safety trip, 5 the bus could not be opened or was lost, 130 interrupted.",
     )
     run.add_argument("--config", metavar="FILE", help="controller YAML (default: packaged sra7)")
     run.add_argument("-i", "--interface", help="python-can interface (overrides CAN_INTERFACE)")

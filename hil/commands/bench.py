@@ -79,6 +79,11 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
             "'quit', end of input, Ctrl-C or --duration stop it; the bus logs are complete "
             "on exit."
         ),
+        epilog=(
+            'exit codes: 0 stopped (quit, end of input, Ctrl-C, SIGTERM, --duration); 1 the '
+            'bench failed; 2 bad input; 5 the host bus could not be opened, or was lost '
+            '(docs/cli.md "Exit codes")'
+        ),
     )
     parser.add_argument("--bridge", action="store_true",
                         help="serve the host bus on a python-can-remote bridge on 127.0.0.1 "

@@ -29,6 +29,10 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
             "bridge, on loopback and an ephemeral port unless told otherwise. Prints the "
             "channel URL and the client flags, runs until Ctrl-C."
         ),
+        epilog=(
+            'exit codes: 0 stopped (Ctrl-C, SIGTERM); 2 bad input; 5 the port cannot be '
+            'listened on (docs/cli.md "Exit codes")'
+        ),
     )
     parser.add_argument("--host", default=DEFAULT_HOST,
                         help="address to listen on (default %(default)s)")

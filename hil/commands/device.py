@@ -72,6 +72,10 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
             "timers keep their periods without SYNC), until Ctrl-C or SIGTERM. "
             f"Kinds: {kinds}."
         ),
+        epilog=(
+            'exit codes: 0 stopped (Ctrl-C, SIGTERM); 1 node code raised; 2 bad input; 5 the '
+            'bus could not be opened, or was lost (docs/cli.md "Exit codes")'
+        ),
     )
     parser.add_argument("kind", metavar="KIND", help="device kind: " + ", ".join(DEVICE_KINDS))
     parser.add_argument("--eds", metavar="FILE", default=None,

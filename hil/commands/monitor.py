@@ -113,6 +113,10 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
             "decoded with the EDS defaults of each node's kind and the remaps seen on the "
             "bus. Ctrl-C stops it."
         ),
+        epilog=(
+            'exit codes: 0 stopped (--duration, Ctrl-C, SIGTERM); 2 bad input; 5 the bus '
+            'could not be opened, or was lost (docs/cli.md "Exit codes")'
+        ),
     )
     parser.add_argument("--topology", metavar="FILE_OR_NAME", default=None,
                         help="bench topology naming the nodes: a YAML file or a packaged "
