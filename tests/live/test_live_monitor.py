@@ -154,9 +154,18 @@ def test_bad_interface_exits_2_naming_the_flag() -> None:
     assert "Traceback" not in proc.stderr
 
 
+def test_a_bus_that_is_not_there_exits_5_naming_the_flag(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """A channel the host does not have is a bus that cannot be opened, as a bridge
+    nobody serves: exit 5 (docs/cli.md "Exit codes"), one line naming the flag."""
+    assert main(["monitor", "-i", "socketcan", "-c", "nosuchcan7", "--duration", "0.1"]) == 5
+    err = capsys.readouterr().err
+    assert err.startswith("hil monitor: error: -c/--channel") and "nosuchcan7" in err
+    assert len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize(("argv", "env", "expected"), [
     (["-c", "x"], {"CAN_INTERFACE": "bogus"}, "CAN_INTERFACE"),
-    (["-i", "socketcan", "-c", "nosuchcan7"], {}, "-c/--channel"),
     (["-i", "virtual"], {}, "-c/--channel"),
     (["-i", "virtual", "-c", "x", "--log", "frames.unknown"], {}, "--log"),
     (["-i", "virtual", "-c", "x", "--log", "frames"], {}, "frames.blf"),
