@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 
 import can
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
+from hil.canopen.bus_loss import BUS_LOSS_S, RecvFailures
 from hil.canopen.hub import RX, TX, FrameHub
 from hil.canopen.loop import EmulationLoop
 
@@ -280,3 +284,49 @@ def test_bus_errors_are_counted_and_the_reader_keeps_reading(loop: EmulationLoop
     hub.subscribe(0x181, got.append)
     assert loop.run_until(lambda: bool(got), timeout_s=2.0)
     assert hub.bus_errors == 3 and hub.reader_alive
+    assert hub.bus_lost is None  # hiccups, not a lost bus
+
+
+class _GoneBus(_FlakyBus):
+    """A bus whose every recv fails (a bridge that went away)."""
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        self.calls += 1
+        raise can.CanOperationError("Socket closed unexpectedly")
+
+
+def test_a_bus_whose_recv_keeps_failing_is_lost(loop: EmulationLoop) -> None:
+    hub = loop.add_hub("gone", _GoneBus())  # type: ignore[arg-type]
+    start = time.monotonic()
+    deadline = start + 10.0
+    while hub.bus_lost is None and time.monotonic() < deadline:  # the reader thread sets it
+        time.sleep(0.01)
+    assert hub.bus_lost is not None
+    assert time.monotonic() - start >= BUS_LOSS_S  # only once the failures have lasted
+    assert hub.bus_lost.startswith("receive failing for ")
+    assert hub.bus_lost.endswith("CanOperationError: Socket closed unexpectedly")
+    assert hub.reader_alive  # it keeps reading (the owner decides), without spinning
+    assert hub.bus_errors < (time.monotonic() - start) / 0.01 + 10
+
+
+@given(st.lists(st.floats(0.0, 0.3), min_size=1, max_size=40), st.integers(0, 39))
+def test_recv_failures_are_lost_only_after_a_run_of_bus_loss_s(gaps: list[float],
+                                                               ok_at: int) -> None:
+    """Failures at the given gaps, one success at index `ok_at`: lost exactly when a run
+    of failures with no success in between has lasted BUS_LOSS_S."""
+    now = [0.0]
+    failures = RecvFailures(clock=lambda: now[0])
+    run_start: float | None = None
+    expected: str | None = None
+    for i, gap in enumerate(gaps):
+        now[0] += gap
+        if i == ok_at:
+            failures.ok()
+            run_start = None
+            continue
+        run_start = now[0] if run_start is None else run_start
+        got = failures.failed(OSError(5, "I/O error"))
+        if expected is None and now[0] - run_start >= BUS_LOSS_S:
+            expected = got
+            assert got is not None and got.endswith("OSError: [Errno 5] I/O error")
+        assert (got is None) == (expected is None)
