@@ -251,6 +251,7 @@ class RunLoop:
         sync_lost = False
         trip_reported = False
         later_trips: Counter[str] = Counter()  # trips after the first, by reason
+        k = 0
         try:
             while True:
                 n = self._next_sync(watch, last)
@@ -313,7 +314,6 @@ class RunLoop:
                 last = n
                 sync_lost = False
         except (BusLostError, can.CanError) as exc:  # can.CanError: the bus refused a set-point
-            k = 0 if first is None else last - first
             how = str(exc) if isinstance(exc, BusLostError) else f"a frame was refused: {exc}"
             return self._bus_lost(cycle, io, out, k, how)
         finally:
@@ -334,6 +334,8 @@ class RunLoop:
         except can.CanError:
             stop = "the bus takes no frames: no quick stop sent"
         reason = f"bus lost: {how}; {stop}"
+        if cycle.first_trip is not None:  # the loss came during a trip's safe stop
+            reason += f" (after the safety trip {cycle.first_trip.reason.value})"
         return self._result(ExitCode.BUS_ERROR, reason, k, cycle.state,
                             where=(k, k * self.config.period))
 
