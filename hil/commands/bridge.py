@@ -16,8 +16,8 @@ from typing import Any
 from hil.canopen.bridge import DEFAULT_HOST, LoopbackBridge
 
 EXIT_OK = 0
-EXIT_BIND_FAILED = 1
 EXIT_USAGE = 2
+EXIT_BIND_FAILED = 5  # the bus cannot be served: docs/cli.md "Exit codes" (the bus class)
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -28,6 +28,10 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
             "Serve a fresh python-can virtual channel over python-can-remote's websocket "
             "bridge, on loopback and an ephemeral port unless told otherwise. Prints the "
             "channel URL and the client flags, runs until Ctrl-C."
+        ),
+        epilog=(
+            'exit codes: 0 stopped (Ctrl-C, SIGTERM); 2 bad input; 5 the port cannot be '
+            'listened on (docs/cli.md "Exit codes")'
         ),
     )
     parser.add_argument("--host", default=DEFAULT_HOST,
