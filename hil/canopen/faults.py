@@ -8,9 +8,13 @@ freeze TPDOs, force EMCY, power cycle, bus-off) are methods of ``EmulatedNode``;
 them through :meth:`FaultInjector.node_fault` runs them in the loop thread and records them
 next to the frame faults, so a report has one time line of everything that was injected.
 
-Determinism: every rule draws from its own ``random.Random``, seeded from the rule's
-``seed`` or else from the injector's seed in the order rules are added; a rule draws only for
-frames it matches. Same seed, same rules, same frames: same faults.
+Determinism: every rule draws from its own ``random.Random`` per COB-ID, seeded from the
+rule's ``seed`` (or else the injector's seed, in the order rules are added) and the COB-ID;
+a rule draws only for frames it matches. Same seed, same rules, same frames: same faults —
+whatever the order in which different nodes' frames of one step reach the hub (a lockstep
+bench may send a heartbeat while it runs ahead or once the controller's answer is in,
+depending on the machine's speed), because each COB-ID's frames come from one node in its
+own order.
 """
 
 from __future__ import annotations
@@ -164,14 +168,22 @@ class FaultRule:
 class FaultHandle:
     """An added rule: what :meth:`FaultInjector.add` returns and ``remove`` takes."""
 
-    __slots__ = ("fired", "remaining", "rng", "rule", "sender")
+    __slots__ = ("_streams", "fired", "remaining", "rule", "seed", "sender")
 
-    def __init__(self, rule: FaultRule, sender: str | None, rng: random.Random) -> None:
+    def __init__(self, rule: FaultRule, sender: str | None, seed: int) -> None:
         self.rule = rule
         self.sender = sender
-        self.rng = rng
+        self.seed = seed
+        self._streams: dict[int, random.Random] = {}
         self.remaining = rule.count
         self.fired = 0
+
+    def rng(self, cob_id: int) -> random.Random:
+        """The rule's random stream for one COB-ID (module docstring: determinism)."""
+        stream = self._streams.get(cob_id)
+        if stream is None:
+            stream = self._streams[cob_id] = random.Random(f"{self.seed}:{cob_id}")
+        return stream
 
     @property
     def exhausted(self) -> bool:
@@ -204,7 +216,7 @@ class FaultInjector:
 
         def do() -> FaultHandle:
             seed = rule.seed if rule.seed is not None else self._rng.getrandbits(64)
-            handle = FaultHandle(rule, sender, random.Random(seed))
+            handle = FaultHandle(rule, sender, seed)
             self._rules = (*self._rules, handle)
             if not self._installed:  # no filter at all while no rule: the send path stays lean
                 self.hub.add_outbound_filter(self._filter)
@@ -255,7 +267,7 @@ class FaultInjector:
                 continue
             if rule.action == "corrupt" and not msg.data:
                 continue
-            if rule.probability is not None and handle.rng.random() >= rule.probability:
+            if rule.probability is not None and handle.rng(cob).random() >= rule.probability:
                 continue
             handle.fired += 1
             if handle.remaining is not None:
@@ -270,7 +282,7 @@ class FaultInjector:
                 delay += rule.delay_us
                 self.record(sender, "delay", f"{described} +{rule.delay_us} µs")
             else:
-                msg = _corrupted(msg, rule, handle.rng)
+                msg = _corrupted(msg, rule, handle.rng(cob))
                 self.record(sender, "corrupt", f"{described} -> [{msg.data.hex(' ')}]")
         if delay:
             held = _copy(msg, msg.data)

@@ -7,6 +7,8 @@ import uuid
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hil.canopen.faults import (
     EMCY,
@@ -186,6 +188,36 @@ def test_probability_is_reproducible_with_a_seed() -> None:
     assert _drop_pattern(8) != a
     # a rule's own seed overrides the injector's
     assert _drop_pattern(1, rule_seed=99) == _drop_pattern(2, rule_seed=99)
+
+
+def _drops_by_cob(order: list[int], seed: int = 3) -> dict[int, list[int]]:
+    """Which of each COB-ID's frames (by its own sequence number) a 30 % rule dropped, with
+    the frames sent in ``order`` (a list of COB-IDs)."""
+    with EmulationLoop() as loop:
+        bus = can.Bus(interface="virtual", channel=f"fault-test-{uuid.uuid4().hex}")
+        hub = loop.add_hub("h", bus, own_bus=True, reader=False)
+        FaultInjector(hub, rng_seed=seed).add(FaultRule("drop", match={"HB", "TPDO"},
+                                                        probability=0.3))
+        passed: dict[int, set[int]] = {}
+        for cob in set(order):
+            hub.subscribe(cob, lambda m, c=cob: passed.setdefault(c, set()).add(
+                int.from_bytes(m.data, "little")))
+        sent: dict[int, int] = {}
+        for cob in order:
+            n = sent.get(cob, 0)
+            sent[cob] = n + 1
+            hub.send(_frame(cob, n.to_bytes(2, "little")), sender=f"n{cob}")
+        return {cob: sorted(set(range(sent[cob])) - passed.get(cob, set())) for cob in sent}
+
+
+@given(st.permutations([0x181] * 40 + [0x701] * 40 + [0x295] * 40))
+@settings(max_examples=25, deadline=None)
+def test_which_frames_drop_does_not_depend_on_how_nodes_interleave(order: list[int]) -> None:
+    """A lockstep bench may send one node's frame before or after another's within a step,
+    depending on the machine's speed: each COB-ID's drops must stay the same."""
+    reference = _drops_by_cob(sorted(order))
+    assert _drops_by_cob(order) == reference
+    assert any(reference.values())
 
 
 def test_count_and_probability_together(hub: FrameHub, seen: list) -> None:

@@ -107,14 +107,13 @@ VARIANTS: tuple[Variant, ...] = (
             {"controller": {"overrides": {"ft": {"stale_cycles": 10}}}},
             ("fault_to_safe_stop",)),
     Variant("fault_frame_loss",
-            "0.1 % frame loss instead of 5 %: the first lost SYNC (a cycle the controller "
-            "sends no set-points in, which reaches the drives one loop later as an IP "
-            "underflow) comes 1/p = 1000 cycles = 50 s after the loss starts on average, "
-            "three stale F/T samples in a row at p³ per cycle practically never (> 20 s; "
-            "the run is seeded: this one trips 25.7 s in)",
+            "0.01 % frame loss instead of 5 %: a lost SYNC (a cycle the controller sends "
+            "no set-points in, an IP underflow one loop later) comes 1/p = 10,000 cycles = "
+            "500 s after the loss starts on average, three stale F/T samples in a row at p³ "
+            "per cycle never: no safe stop within 20 s (either a late one or none in the "
+            "run, a FAIL both ways)",
             {"timeline": [{"at": {"event": "capture", "offset": 20.0}, "action": "fault",
-                           "fault": "frame_loss", "args": {"probability": 0.001}}],
-             "bench": {"duration": 200.0}},
+                           "fault": "frame_loss", "args": {"probability": 0.0001}}]},
             ("fault_to_safe_stop",)),
     Variant("fault_drive",
             "joint 3 seizes (code 0x8611: the joint is blocked) instead of an over-current: "

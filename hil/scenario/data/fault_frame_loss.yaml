@@ -6,10 +6,13 @@ description: >
   ways to a trip: a lost SYNC is a cycle in which the controller sends no set-points, and
   that gap reaches the drives one loop (39 queue cycles) later as an IP buffer underflow
   (EMCY 0xFF02, forwarded by the Maestro); three stale F/T samples in a row trip the
-  supervisor. The first comes after 1/p = 20 cycles + 1.95 s = 2.95 s on average, the
-  second is rarer. Measured (this seed): the underflow EMCY 2.8 s after the loss starts,
+  supervisor. The first comes 1/p = 20 cycles + the 1.95 s queue = 2.95 s after the loss
+  starts on average; the second, with the sample in four TPDOs (unusable at
+  1 - 0.95^4 = 0.185 per cycle), at 0.185^3 = 0.0064 per cycle, 7.8 s on average (sooner
+  by chance). The draws are per COB-ID (hil/canopen/faults.py), so a seeded run is the
+  same on a busy machine. Measured (this seed): ft_stale 1.0 s after the loss starts,
   quick stop at the next SYNC. The limit, 20 s from the start of the loss, is generous:
-  at 0.1 % loss the first lost SYNC comes ~50 s in and the run fails it.
+  at 0.01 % loss no safe stop comes in time and the run fails it.
   After the stop the bench runs 15 s on (stop.after): the arm holds on its brakes and
   the reel's interlock holds the cable, so the force stays at its value at the stop
   (about the 320 N plateau) and the effector does not move. Without the interlock the
@@ -22,8 +25,8 @@ bench:
 controller:
   overrides: {control: {law: paper}}
 stop: {on: controller_exit, after: 15.0}
-# a lost SYNC leaves the drives' IP buffers empty (EMCY 0xFF02: this seeded run), lost
-# F/T frames make stale samples: either is the right trip
+# a lost SYNC leaves the drives' IP buffers empty one loop later (EMCY 0xFF02), lost F/T
+# frames make stale samples (this seed): either is the right trip
 expect: {exit: 4, trip: [emcy, ft_stale]}
 timeline:
   - at: {event: capture, offset: 20.0}
