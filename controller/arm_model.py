@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from controller.yaml_reader import YamlSyntaxError, parse_yaml
 
 DEFAULT_ARM_FILE = "arm_sra7.yaml"
 JOINT_COUNT = 7
@@ -215,7 +216,7 @@ def load_arm_model(path: str | Path | None = None) -> ArmModel:
         except OSError as exc:
             raise ArmModelError(f"{source}: cannot read the arm file: {exc.strerror}") from exc
     try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ArmModelError(f"{source}: not valid YAML: {exc}") from exc
+        document = parse_yaml(text, source)
+    except YamlSyntaxError as exc:
+        raise ArmModelError(str(exc)) from None
     return parse_arm_model(document, source)

@@ -9,12 +9,13 @@ own (can.conf). Exit codes: controller/runtime/run.py `ExitCode` and docs/cli.md
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from typing import Any
 
 from controller.cli_common import EXIT_BAD_INPUT, EXIT_OK
-from controller.config import ConfigError, ControllerConfig, load_config
+from controller.config import ConfigError, ControllerConfig, error_location, load_config
 
 BUS_VARIABLES = (("interface", "CAN_INTERFACE"), ("channel", "CAN_CHANNEL"),
                  ("bitrate", "CAN_BITRATE"))
@@ -50,7 +51,15 @@ def cmd_check_config(args: argparse.Namespace) -> int:
         config = _load(args.file)
     except ConfigError as exc:
         print(f"sra-controller: error: {exc}", file=sys.stderr)
+        if args.json:
+            source = args.file or ""
+            key, problem = error_location(str(exc), source)
+            print(json.dumps({"ok": False, "file": source, "key": key, "problem": problem,
+                              "message": str(exc)}))
         return EXIT_BAD_INPUT
+    if args.json:
+        print(json.dumps({"ok": True, "file": config.source_file, "name": config.name}))
+        return EXIT_OK
     nodes = ", ".join(f"{n.name} ({n.node_id})" for n in config.nodes)
     print(f"{config.source_file}: OK: {config.name}, law {config.control.law}, "
           f"SYNC {config.period * 1e3:g} ms, nodes {nodes}")
@@ -108,4 +117,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     check = subparsers.add_parser("check-config", help="validate a controller configuration")
     check.add_argument("file", nargs="?", help="controller YAML (default: the packaged one)")
+    check.add_argument("--json", action="store_true",
+                       help="also print one JSON line on stdout: ok, file, and for a bad file "
+                       "the dotted key (\"\" for the file itself) and the problem")
     check.set_defaults(func=cmd_check_config)

@@ -16,15 +16,17 @@ imports those packages (DESIGN.md). Format: docs/control.md.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from controller.arm_model import JOINT_COUNT, ArmModel, ArmModelError, parse_arm_model
+from controller.eds_check import eds_problem
+from controller.yaml_reader import YamlSyntaxError, parse_yaml
 
 DEFAULT_CONFIG_FILE = "controller_sra7.yaml"
 AXIS_COUNT = 6  # Cartesian axes x, y, z, rx, ry, rz of the tool frame
@@ -46,6 +48,20 @@ _MISSING: Any = object()
 
 class ConfigError(ValueError):
     """A bad configuration: the message names the file, the key and what was expected."""
+
+
+_DOTTED_KEY = re.compile(r"^[A-Za-z_][\w-]*(?:\.[\w-]+|\[\d+\])*$")
+
+
+def error_location(message: str, source: str) -> tuple[str, str]:
+    """(dotted key, problem) of a ConfigError message of the file named `source`: the key is
+    "" for a problem of the file or its top level (`check-config --json`, for callers that
+    map the key onto their own files, e.g. a scenario's `controller.overrides`)."""
+    rest = message[len(source) + 2:] if message.startswith(f"{source}: ") else message
+    key, sep, problem = rest.partition(": ")
+    if sep and _DOTTED_KEY.match(key):
+        return key, problem
+    return "", rest
 
 
 # --- the configuration -----------------------------------------------------------------
@@ -425,6 +441,15 @@ def _path(value: Any, where: str, base: Path) -> Path:
     return resolved
 
 
+def _eds(value: Any, where: str, base: Path) -> Path:
+    """An EDS file canopen reads, with the CiA 301 mandatory objects (controller/eds_check.py)."""
+    path = _path(value, where, base)
+    problem = eds_problem(path)
+    if problem is not None:
+        raise ConfigError(f"{where}: {path}: {problem}")
+    return path
+
+
 # --- the sections ------------------------------------------------------------------------
 
 
@@ -449,7 +474,7 @@ def _parse_bus(top: Mapping[str, Any], source: str) -> BusConfig:
 def _parse_nodes(top: Mapping[str, Any], source: str, base: Path) -> tuple[NodeConfig, ...]:
     eds_where = f"{source}: eds"
     eds_map = _mapping(_get(top, "eds", source), eds_where)
-    eds_paths = {str(k): _path(v, f"{eds_where}.{k}", base) for k, v in eds_map.items()}
+    eds_paths = {str(k): _eds(v, f"{eds_where}.{k}", base) for k, v in eds_map.items()}
     raw = _mapping(_get(top, "nodes", source), f"{source}: nodes")
     if not raw:
         raise ConfigError(f"{source}: nodes: expected at least one node")
@@ -843,23 +868,15 @@ def parse_config(document: Any, source: str, base_dir: str | Path) -> Controller
     )
 
 
-# libyaml's loader when PyYAML has it: the same documents, ~10× faster to parse.
-_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-
-
-def _load_yaml(text: str) -> Any:
-    return yaml.load(text, Loader=_LOADER)  # a safe loader (C or Python)
-
-
 def _load_arm(path: Path, source: str) -> ArmModel:
     """The arm model the configuration names, its errors prefixed with `source: arm:`."""
     try:
-        document = _load_yaml(path.read_text(encoding="utf-8"))
+        document = parse_yaml(path.read_text(encoding="utf-8"), str(path))
         return parse_arm_model(document, str(path))
     except OSError as exc:
         raise ConfigError(f"{source}: arm: cannot read {path}: {exc.strerror}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: arm: {path}: not valid YAML: {exc}") from exc
+    except YamlSyntaxError as exc:
+        raise ConfigError(f"{source}: arm: {exc}") from None
     except ArmModelError as exc:
         raise ConfigError(f"{source}: arm: {exc}") from exc
 
@@ -878,7 +895,7 @@ def load_config(path: str | Path | None = None) -> ControllerConfig:
     except OSError as exc:
         raise ConfigError(f"{source}: cannot read the configuration: {exc.strerror}") from exc
     try:
-        document = _load_yaml(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: not valid YAML: {exc}") from exc
+        document = parse_yaml(text, source)
+    except YamlSyntaxError as exc:
+        raise ConfigError(str(exc)) from None
     return parse_config(document, source, file.resolve().parent)
