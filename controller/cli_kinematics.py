@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,8 +20,10 @@ from controller.cli_common import (
     require_finite,
 )
 from controller.kinematics.fk import forward_kinematics
-from controller.kinematics.ik import IKSolution, Reason, select_branch, solve_ik
 from controller.kinematics.pose import matrix_to_rpy, pose_from_xyz_rpy
+
+if TYPE_CHECKING:  # the IK pulls in numba: only `ik` needs it (check-config must start fast)
+    from controller.kinematics.ik import IKSolution
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -179,6 +181,8 @@ def run_ik(args: argparse.Namespace) -> int:
         if args.theta2 is None
         else float(_to_rad(require_finite([args.theta2], "--theta2"), args.deg)[0])
     )
+    from controller.kinematics.ik import Reason, select_branch, solve_ik
+
     solution = solve_ik(arm, target, theta2)
     if all(b.reason is Reason.INVALID_INPUT for b in solution.branches):
         raise UsageError(

@@ -72,7 +72,7 @@ def test_unreadable_and_malformed_files(tmp_path: Path) -> None:
         load_arm_model(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("lengths: [unclosed")
-    with pytest.raises(ArmModelError, match=r"bad\.yaml: not valid YAML"):
+    with pytest.raises(ArmModelError, match=r"bad\.yaml:2:1: not valid YAML: did not find"):
         load_arm_model(bad)
 
 
