@@ -115,6 +115,7 @@ when a trajectory ends.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -159,7 +160,9 @@ __all__ = [
     "DriveObject",
     "ElmoDrive",
     "InjectableFault",
+    "default_joint_inertia",
     "elmo_emcy_data",
+    "servo_parameters",
 ]
 
 log = logging.getLogger(__name__)
@@ -284,6 +287,30 @@ _SERVO_KEYS: Final = frozenset({
 })
 _INT_RANGE: Final = {I8: (-0x80, 0x7F), I16: (-0x8000, 0x7FFF), I32: (-(1 << 31), (1 << 31) - 1),
                      U16: (0, 0xFFFF), U32: (0, 0xFFFFFFFF)}
+
+
+def servo_parameters(values: Mapping[Key, int]) -> ServoParameters:
+    """The servo of an axis whose motor objects hold `values` (kt = 0x6076 / 0x6075)."""
+    kt = values.get((0x6076, 0), 0) / max(1, values.get((0x6075, 0), 1))
+    physics = {"torque_constant": kt} if kt > 0 else {}
+    return ServoParameters.from_objects(values, **physics)
+
+
+@functools.cache
+def default_joint_inertia(eds: Path = EDS_PATH) -> float:
+    """The joint-side inertia (kg·m²) of an axis built from `eds`'s defaults with no
+    ``servo_params``, as every bench drive is: what the scenario loader's coupling check
+    needs before a bench exists (a live drive reports it in ``joint_dynamics``)."""
+    import canopen
+
+    od = canopen.import_od(str(eds))
+    values = {}
+    for index, sub in _SERVO_KEYS:
+        if index in od:
+            obj = od[index]
+            var = obj if sub == 0 and not hasattr(obj, "subindices") else obj[sub]
+            values[(index, sub)] = int(var.default)
+    return servo_parameters(values).joint_inertia
 
 
 @dataclass(frozen=True, slots=True)
@@ -452,7 +479,7 @@ class ElmoDrive(EmulatedNode):
             friction, since = servo.brake_torque, brake.due_us
         else:
             friction = 0.0
-        return (self.joint_free, p.inertia * n2, p.viscous_friction * n2, friction, since)
+        return (self.joint_free, p.joint_inertia, p.viscous_friction * n2, friction, since)
 
     def carry_joint(self, angle: float, velocity: float) -> None:
         """The plant stepped this free joint with its contact: take its state now."""
@@ -666,10 +693,8 @@ class ElmoDrive(EmulatedNode):
         if self._fixed_params is not None:
             self._write_motor_objects(self._fixed_params)
             return self._fixed_params
-        kt = values.get((0x6076, 0), 0) / max(1, values.get((0x6075, 0), 1))
-        physics = {"torque_constant": kt} if kt > 0 else {}
         try:
-            params = ServoParameters.from_objects(values, **physics)
+            params = servo_parameters(values)
         except ValueError as exc:
             log.warning("%s: motor objects unusable (%s): EDS defaults", self.name, exc)
             defaults = {k: self.od.entry(*k).default for k in values}

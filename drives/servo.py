@@ -239,6 +239,12 @@ class ServoParameters:
         return self.rotor_inertia + self.load_inertia / self.gear_ratio**2
 
     @property
+    def joint_inertia(self) -> float:
+        """The same inertia seen at the joint (× N²), kg·m²: what the plant's coupling of a
+        free joint divides by (hil/plant/coupling.py)."""
+        return self.inertia * self.gear_ratio**2
+
+    @property
     def rad_per_count(self) -> float:
         """Motor radians per encoder count."""
         return TWO_PI / self.encoder_increments

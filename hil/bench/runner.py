@@ -51,6 +51,7 @@ from hil.plant.arm_data import load_dh_table
 from hil.plant.dh_chain import DHChain
 from hil.plant.docking import DockingEnvironment, DockingParameters, DockingSample
 from hil.plant.world import DockingWorld
+from hil.scenario.columns import SIGNALS
 from hil.scenario.events import Event
 from hil.topology import Topology
 
@@ -133,22 +134,6 @@ class BenchResult:
 
     def first(self, name: str) -> Event | None:
         return next((e for e in self.events if e.name == name), None)
-
-
-def _signal_names() -> tuple[str, ...]:
-    joints = range(1, 8)
-    return (
-        "t", "cycle",
-        *(f"q{j}" for j in joints), *(f"cmd_q{j}" for j in joints),
-        *(f"sw{j}" for j in joints), *(f"cw{j}" for j in joints),
-        "tool_x", "tool_y", "tool_z", "gap", "lateral_offset", "misalignment", "lever_arm",
-        "cable_tension", "cable_free_length", "seat_force", "adapter_lift", "contact_fz",
-        "contact_fx", "contact_fy", "contact_tx", "contact_ty", "contact_tz",
-        "ft_fx", "ft_fy", "ft_fz", "ft_tx", "ft_ty", "ft_tz", "captured", "latched",
-    )
-
-
-SIGNALS = _signal_names()
 
 
 @functools.cache

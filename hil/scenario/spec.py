@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import difflib
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -63,16 +64,21 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal
 
+from hil.plant.arm_data import load_dh_table
+from hil.plant.coupling import check_coupling_limit
+from hil.plant.dh_chain import DHChain
 from hil.plant.docking import DockingParameters
 from hil.plant.reference import DATA_DIR as PLANT_DIR
 from hil.plant.reference import load_reference_run
+from hil.topology import Topology, TopologyError, load_topology
 from hil.yaml_file import read_yaml_file
 
 from . import _check as c
 from ._check import FieldError
+from .columns import series_columns
 from .controller_outcome import Expectation
 from .events import EVENT_NAMES
-from .measurements import MeasurementSpec
+from .measurements import SERIES_KINDS, MeasurementSpec
 from .sweep_figures import CrossingSpec
 
 __all__ = [
@@ -397,6 +403,49 @@ def _set_dotted(data: dict[str, Any], key: str) -> dict[str, Any]:
     return node
 
 
+def _injectable_drive_codes() -> dict[int, str]:
+    """drive_fault codes: 0x8611 (blocked joint) and the drive's injectable faults."""
+    from drives.elmo import FAULTS as DRIVE_FAULTS  # the device package (hil may import it)
+
+    return {0x8611: "following error", **{f.code: n for n, f in DRIVE_FAULTS.items()}}
+
+
+def _check_on_topology(fault: str, args: Mapping[str, Any], path: str,
+                       topology: Topology) -> None:
+    """Fault arguments the topology bounds: a joint it has, a node it names, a drive code."""
+    if fault == "drive_fault":
+        joints = len(topology.joints)
+        if not 1 <= args["joint"] <= joints:
+            raise FieldError(c.join(path, "joint"), f"expected a joint 1..{joints} of topology "
+                                                    f"{topology.name}, got {args['joint']}")
+        codes = _injectable_drive_codes()
+        if args["code"] not in codes:
+            known = ", ".join(f"0x{code:04X} {name}" for code, name in codes.items())
+            raise FieldError(c.join(path, "code"), f"expected a code the drive can raise "
+                                                   f"({known}), got 0x{args['code']:04X}")
+    if "node" in args:
+        names = [node.name for node in topology.nodes]
+        if args["node"] not in names:
+            raise FieldError(c.join(path, "node"), f"expected a node of topology "
+                                                   f"{topology.name} ({', '.join(names)}), "
+                                                   f"got {args['node']!r}")
+
+
+def _check_coupling(docking: DockingParameters, path: str) -> None:
+    """The contact springs a free arm can be stepped with (hil/plant/coupling.py), with
+    the arm's DH chain and the drives' joint inertias: refused here, not when the bench
+    builds the world."""
+    from drives.elmo import default_joint_inertia  # the device package (hil may import it)
+
+    chain = DHChain.from_table(*load_dh_table())
+    inertias = [default_joint_inertia()] * chain.joint_count
+    try:
+        check_coupling_limit(docking, chain.reaches(docking.effector_length), inertias,
+                             where=path)
+    except ValueError as exc:
+        raise FieldError("", str(exc)) from None
+
+
 def _resolve(value: str, builtin_dir: Path, base_dir: Path) -> Path:
     if _BUILTIN.match(value) and (builtin_dir / f"{value}.yaml").is_file():
         return builtin_dir / f"{value}.yaml"
@@ -465,14 +514,16 @@ class _Parser:
         if not _NAME.match(name):
             raise FieldError("name", f"expected lower-case letters, digits and _ "
                                      f"([a-z0-9_]+), got {name!r}")
-        measurements = self.measurements(data.get("measurements", []))
+        bench = self.bench(data["bench"])
+        topology = self.topology(bench)
+        measurements = self.measurements(data.get("measurements", []), topology)
         return Scenario(
             name=name,
             description=c.string(data.get("description", ""), "description", nonempty=False),
-            bench=self.bench(data["bench"]),
+            bench=bench,
             controller=self.controller(data.get("controller", {})),
             stop=self.stop(data.get("stop", {"on": "controller_exit"})),
-            timeline=tuple(self.entry(item, f"timeline[{i}]")
+            timeline=tuple(self.entry(item, f"timeline[{i}]", topology)
                            for i, item in enumerate(c.sequence(data.get("timeline", []),
                                                                "timeline"))),
             measurements=measurements,
@@ -505,6 +556,13 @@ class _Parser:
             queue_depth=None if queue is None else c.integer(queue, "bench.queue_depth", low=1),
             reel_interlock=c.boolean(data.get("reel_interlock", True), "bench.reel_interlock"),
         )
+
+    def topology(self, bench: BenchSpec) -> Topology:
+        """The bench's topology: its joints and nodes bound fault arguments and columns."""
+        try:
+            return load_topology(_resolve(bench.topology, TOPOLOGY_DIR, self.base_dir))
+        except TopologyError as exc:
+            raise FieldError("bench.topology", f"expected a valid topology: {exc}") from None
 
     def reference(self, value: Any, path: str, builtin_dir: Path, what: str) -> str:
         """A built-in name or an existing file, kept as written."""
@@ -548,9 +606,10 @@ class _Parser:
         if out:
             converted = {k: tuple(v) if isinstance(v, list) else v for k, v in out.items()}
             try:
-                dataclasses.replace(docking, **converted)
+                docking = dataclasses.replace(docking, **converted)
             except ValueError as exc:
                 raise FieldError(path, f"with the plant's other values: {exc}") from None
+        _check_coupling(docking, path if out else "bench.plant")
         return out
 
     # ------------------------------------------------------------------ controller, stop
@@ -596,7 +655,7 @@ class _Parser:
                         after=c.number(data.get("after", 0.0), "stop.after", low=0.0))
 
     # ------------------------------------------------------------------ timeline
-    def entry(self, value: Any, path: str) -> TimelineEntry:
+    def entry(self, value: Any, path: str, topology: Topology) -> TimelineEntry:
         data = c.mapping(value, path)
         action = c.string(data.get("action"), c.join(path, "action"), choices=tuple(ACTIONS))
         keys = ("at", "action", "fault", "args") if action == "fault" else ("at", "action",
@@ -621,6 +680,8 @@ class _Parser:
                                  f"required key is missing (fault {fault})")
             else:
                 args[key] = spec.default
+        if fault is not None:
+            _check_on_topology(fault, args, args_path, topology)
         return TimelineEntry(at=trigger, action=action, fault=fault, args=args)
 
     def trigger(self, value: Any, path: str) -> Trigger:
@@ -642,9 +703,10 @@ class _Parser:
                        offset=c.number(data.get("offset", 0.0), c.join(path, "offset"), low=0.0))
 
     # ------------------------------------------------------------------ measurements, sweep
-    def measurements(self, value: Any) -> tuple[MeasurementSpec, ...]:
+    def measurements(self, value: Any, topology: Topology) -> tuple[MeasurementSpec, ...]:
         out: list[MeasurementSpec] = []
         first: dict[str, int] = {}
+        columns = series_columns(len(topology.joints), (bus.name for bus in topology.buses))
         for i, item in enumerate(c.sequence(value, "measurements")):
             spec = MeasurementSpec.from_mapping(item, f"measurements[{i}]")
             if spec.name in first:
@@ -653,6 +715,13 @@ class _Parser:
                                  f"measurements[{first[spec.name]}])")
             first[spec.name] = i
             out.append(spec)
+        for i, spec in enumerate(out):  # once every measurement parses: its own errors first
+            if spec.kind in SERIES_KINDS and spec.signal not in columns:
+                close = difflib.get_close_matches(str(spec.signal), columns, n=1)
+                hint = f" (did you mean {close[0]}?)" if close else ""
+                raise FieldError(f"measurements[{i}].signal",
+                                 f"expected a series column (docs/harness.md \"Series "
+                                 f"columns\"), got {spec.signal!r}{hint}")
         return tuple(out)
 
     def sweep(self, value: Any, measurements: list[str]) -> SweepSpec:
