@@ -397,6 +397,10 @@ class ScenarioRunner:
         out = self.directory / unique
         run_args.setdefault("mode", self.options.mode)
         run_args.setdefault("progress", _log.info)
+        if RUNNER is None:  # the real bench: the controller judges its configuration first
+            from hil.bench.controller_check import check_controller_configs
+
+            check_controller_configs([scenario])
         run = _Run(scenario.name, out)
         self.runs.append(run)  # before the run: a crashed run's directory is still managed
         record = _runner()(scenario, out, **run_args)

@@ -87,6 +87,21 @@ def plant_controller_overrides(ref: ReferenceRun, period_s: float) -> dict[str, 
     }
 
 
+def nominal_controller_overrides(scenario: Scenario) -> dict[str, Any]:
+    """`plant_controller_overrides` of the scenario's plant file and topology period."""
+    period_s = load_topology(scenario.topology_path()).sync_period_us * 1e-6
+    return plant_controller_overrides(load_reference_run(scenario.plant_path()), period_s)
+
+
+def run_controller_config(scenario: Scenario, out: Path) -> Path:
+    """Write the run's controller YAML to `out`: the base file, the plant's nominal set-up,
+    then the scenario's overrides (module docstring); hil/bench/controller_check.py has
+    the controller validate the same file before any bench starts."""
+    overrides = deep_merge(nominal_controller_overrides(scenario),
+                           thaw(scenario.controller.overrides))
+    return derive_controller_config(out, overrides, scenario.controller_config_path())
+
+
 def _timeline(scenario: Scenario) -> list[TimedAction]:
     items: list[TimedAction] = []
     for entry in scenario.timeline:
@@ -122,10 +137,7 @@ def build_settings(scenario: Scenario, directory: Path,
     if depth is None:
         depth = queue_depth_for(ref.comm_delay_s, period_s)
     topology = start_pose_topology(with_queue_depth(topology, depth), ref.start_joint_angles)
-    overrides = deep_merge(plant_controller_overrides(ref, period_s),
-                           thaw(scenario.controller.overrides))
-    config = derive_controller_config(directory / "controller.yaml", overrides,
-                                      scenario.controller_config_path())
+    config = run_controller_config(scenario, directory / "controller.yaml")
     stop = scenario.stop
     settings = BenchSettings(
         name=scenario.name,

@@ -94,6 +94,12 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         _print_list(suite, runs, args.mode or suite.mode)
         return out.EXIT_PASS
+    from hil.bench.controller_check import check_controller_configs  # imports the bench
+
+    try:
+        check_controller_configs([r.scenario for r in runs])
+    except ScenarioError as exc:
+        return _error(str(exc))
     problem = out.prepare_directory(out_dir)
     if problem is not None:
         return _error(problem)

@@ -70,9 +70,12 @@ def run(args: argparse.Namespace) -> int:
 
         return _error(f"--bus-log-format: expected one of {', '.join(sorted(MESSAGE_WRITERS))}"
                       f", got {args.bus_log_format!r}")
+    from hil.bench.controller_check import check_controller_configs  # imports the bench
+
     try:
         scenarios = [load_scenario(name) for name in args.scenarios]
         runs = _plan(scenarios, args.out, out.utc_stamp())
+        check_controller_configs([r.scenario for r in runs])
     except ScenarioError as exc:
         return _error(str(exc))
     roots = {Path(args.out)} if args.out else {r.directory for r in runs}
