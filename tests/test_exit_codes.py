@@ -118,6 +118,47 @@ def _check_bad(tmp: Path) -> Outcome:
     return _run([*SRA_CONTROLLER, "check-config", str(bad)])
 
 
+def _config_with_truncated_eds(tmp: Path) -> Path:
+    """The packaged controller configuration with `eds.maestro` cut to its first 400 bytes."""
+    import yaml
+
+    from controller.config import default_config_path
+
+    base = default_config_path()
+    document = yaml.safe_load(base.read_text(encoding="utf-8"))
+    paths = {k: (base.parent / v).resolve() for k, v in document["eds"].items()}
+    truncated = tmp / "truncated.eds"
+    truncated.write_text(paths["maestro"].read_text(encoding="utf-8")[:400], encoding="utf-8")
+    document["eds"] = {**{k: str(v) for k, v in paths.items()}, "maestro": str(truncated)}
+    document["arm"] = str(base.parent / document["arm"])
+    config = tmp / "truncated_eds.yaml"
+    config.write_text(yaml.safe_dump(document), encoding="utf-8")
+    return config
+
+
+@case("sra-controller check-config", "an EDS canopen cannot read or without the CiA 301 "
+      "objects (names `eds.KEY`, the file, the problem)", 2)
+def _check_bad_eds(tmp: Path) -> Outcome:
+    return _run([*SRA_CONTROLLER, "check-config", str(_config_with_truncated_eds(tmp))])
+
+
+@case("sra-controller check-config", "a YAML syntax error (one line `FILE:LINE:COLUMN: …`)", 2)
+def _check_yaml_syntax(tmp: Path) -> Outcome:
+    bad = tmp / "syntax.yaml"
+    bad.write_text("name: x\nbus: {interface: [\n", encoding="utf-8")
+    outcome = _run([*SRA_CONTROLLER, "check-config", str(bad)])
+    assert f"error: {bad}:3:1: not valid YAML: " in outcome.stderr, outcome.stderr
+    return outcome
+
+
+@case(CONTROLLER_RUN, "an EDS canopen cannot read or without the CiA 301 objects (found "
+      "before the bus is opened)", 2)
+def _run_bad_eds(tmp: Path) -> Outcome:
+    config = _config_with_truncated_eds(tmp)
+    return _run([*SRA_CONTROLLER, "run", "--config", str(config), "-i", "remote", "-c",
+                 dead_url()])
+
+
 @case(CONTROLLER_RUN, "bad command line or configuration", 2)
 def _run_bad(tmp: Path) -> Outcome:
     return _run([*SRA_CONTROLLER, "run", "--max-time", "-1"])
@@ -272,6 +313,19 @@ def _run_bad_scenario(tmp: Path) -> Outcome:
 @case("hil run / hil accept", "bad input (hil accept: no such suite)", 2)
 def _accept_bad_suite(tmp: Path) -> Outcome:
     return _run([*HIL, "accept", str(tmp / "missing.yaml"), "-o", str(tmp / "out")])
+
+
+@case("hil run / hil accept", "bad input found at load, before any bench (an unknown series "
+      "column, a fault argument out of range, the arm-coupling limit, a controller override "
+      "the controller's check-config refuses)", 2)
+def _run_bad_override(tmp: Path) -> Outcome:
+    scenario = tmp / "law.yaml"
+    scenario.write_text("name: law\nbench: {plant: fig8_bench, duration: 5.0}\n"
+                        "controller: {overrides: {control: {law: magic}}}\n", encoding="utf-8")
+    outcome = _run([*HIL, "run", str(scenario), "-o", str(tmp / "out")])
+    assert "law.yaml: controller.overrides.control.law: " in outcome.stderr, outcome.stderr
+    assert not (tmp / "out").exists()
+    return outcome
 
 
 # -- the tests --------------------------------------------------------------------------------

@@ -4,7 +4,8 @@ The bench never imports the controller; it treats its configuration as data: loa
 base file (default: the packaged controller/data/controller_sra7.yaml, which ships in this
 distribution), deep-merges the overrides, turns the file's relative paths (EDS files, the
 arm model) into absolute ones so the derived copy works from the run directory, and writes
-it there. The controller validates it (a bad override fails the run with its message).
+it there. The controller validates it: hil/bench/controller_check.py runs its
+check-config on the same file before any bench (a bad override is bad input, exit 2).
 """
 
 from __future__ import annotations

@@ -48,8 +48,11 @@ The schema (defaults in brackets)::
           limits: {low: 5.2e4, high: 7.1e4}
 
 Paths are relative to the scenario file. ``Scenario.expand()`` applies the sweep: each
-child is validated again and named ``NAME[key=value]``. The controller's own keys are not
-checked here (hil never imports the controller): the controller refuses unknown ones.
+child is validated again and named ``NAME[key=value]``. Measurement signals are checked
+against the series columns, fault arguments against the topology, the plant against the
+arm-coupling limit. The controller's own keys are not checked here (hil never imports the
+controller): hil/bench/controller_check.py has the controller judge them before any run
+(docs/harness.md "Errors at load").
 """
 
 from __future__ import annotations
