@@ -278,3 +278,20 @@ def test_parameters_are_validated() -> None:
         ServoParameters(dt_us=1.5)  # type: ignore[arg-type]
     with pytest.raises(ValueError):
         powered().set_current_limit(0)
+
+
+def test_the_default_joint_inertia_is_what_a_bench_drive_reports() -> None:
+    """The scenario loader's coupling check (hil/scenario/spec.py) uses
+    `default_joint_inertia` before any drive exists; it must be a live drive's figure."""
+    from drive_rig import ManualDriveRig
+
+    from drives.elmo import default_joint_inertia
+
+    rig = ManualDriveRig()
+    try:
+        live = rig.node.joint_dynamics()[1]
+    finally:
+        rig.close()
+    params = ServoParameters()
+    assert default_joint_inertia() == pytest.approx(live, rel=1e-12)
+    assert live == pytest.approx(params.inertia * params.gear_ratio**2, rel=1e-12)
