@@ -15,7 +15,13 @@ import sys
 from typing import Any
 
 from controller.cli_common import EXIT_BAD_INPUT, EXIT_OK
-from controller.config import ConfigError, ControllerConfig, error_location, load_config
+from controller.config import (
+    DEFAULT_CONFIG_FILE,
+    ConfigError,
+    ControllerConfig,
+    error_location,
+    load_config,
+)
 
 BUS_VARIABLES = (("interface", "CAN_INTERFACE"), ("channel", "CAN_CHANNEL"),
                  ("bitrate", "CAN_BITRATE"))
@@ -52,7 +58,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"sra-controller: error: {exc}", file=sys.stderr)
         if args.json:
-            source = args.file or ""
+            source = args.file if args.file is not None else f"<packaged {DEFAULT_CONFIG_FILE}>"
             key, problem = error_location(str(exc), source)
             print(json.dumps({"ok": False, "file": source, "key": key, "problem": problem,
                               "message": str(exc)}))
