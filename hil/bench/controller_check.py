@@ -27,7 +27,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from hil.bench.session import nominal_controller_overrides, run_controller_config
+from hil.bench.controller_config import nominal_controller_overrides, run_controller_config
 from hil.scenario import Scenario, ScenarioError
 from hil.scenario.spec import thaw
 

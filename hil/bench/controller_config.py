@@ -16,6 +16,11 @@ from typing import Any
 
 import yaml
 
+from hil.plant.reference import ReferenceRun, load_reference_run
+from hil.scenario import Scenario
+from hil.scenario.spec import thaw
+from hil.topology import load_topology
+
 DEFAULT_CONTROLLER_CONFIG = (
     Path(__file__).resolve().parents[2] / "controller" / "data" / "controller_sra7.yaml"
 )
@@ -58,3 +63,39 @@ def derive_controller_config(
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(yaml.safe_dump(merged, sort_keys=False), encoding="utf-8")
     return out
+
+
+def plant_controller_overrides(ref: ReferenceRun, period_s: float) -> dict[str, Any]:
+    """The controller settings the plant's NOMINAL set-up implies (hil/bench/session.py).
+
+    Nominal: the reference plant file as written, before the scenario's plant overrides
+    and queue depth, which stand for the as-built, off-nominal truth the controller is not
+    told (docs/control.md "The improved law off-nominal"): a real controller knows the
+    design geometry, speed and delay with their tolerances, not the bench's exact values.
+    """
+    nominal = ref.docking
+    return {
+        "sync": {"period": period_s},
+        "docking": {
+            "pre_dock_joints": [float(a) for a in ref.start_joint_angles],
+            "lever_arm_initial": nominal.effector_length + ref.start_height,
+            "tighten_speed": nominal.tighten_speed,
+            "seat_travel": ref.start_height + nominal.latch_depth,
+        },
+        "delays": {"communication": ref.comm_delay_s},  # the whole loop, nominal
+    }
+
+
+def nominal_controller_overrides(scenario: Scenario) -> dict[str, Any]:
+    """`plant_controller_overrides` of the scenario's plant file and topology period."""
+    period_s = load_topology(scenario.topology_path()).sync_period_us * 1e-6
+    return plant_controller_overrides(load_reference_run(scenario.plant_path()), period_s)
+
+
+def run_controller_config(scenario: Scenario, out: Path) -> Path:
+    """Write the run's controller YAML to `out`: the base file, the plant's nominal set-up,
+    then the scenario's overrides (hil/bench/session.py); hil/bench/controller_check.py has
+    the controller validate the same file before any bench starts."""
+    overrides = deep_merge(nominal_controller_overrides(scenario),
+                           thaw(scenario.controller.overrides))
+    return derive_controller_config(out, overrides, scenario.controller_config_path())

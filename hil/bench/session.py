@@ -21,10 +21,9 @@ import dataclasses
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from hil.bench.actions import fault_action
-from hil.bench.controller_config import deep_merge, derive_controller_config
+from hil.bench.controller_config import deep_merge, run_controller_config
 from hil.bench.controller_process import CYCLE_LOG_FILE
 from hil.bench.runner import (
     Bench,
@@ -48,7 +47,7 @@ from hil.scenario import (
     outcome,
 )
 from hil.scenario.controller_outcome import cut_windows, judge, seen_outcome
-from hil.scenario.spec import AFTER_EXIT_S, thaw
+from hil.scenario.spec import AFTER_EXIT_S
 from hil.topology import Topology, load_topology
 
 Progress = Callable[[str], None]
@@ -64,42 +63,6 @@ SET_POINT_PATH_CYCLES = 1
 def queue_depth_for(loop_delay_s: float, period_s: float) -> int:
     """Maestro queue depth (SYNC periods) for a whole-loop delay: sample → joint motion."""
     return max(1, round(loop_delay_s / period_s) - SET_POINT_PATH_CYCLES)
-
-
-def plant_controller_overrides(ref: ReferenceRun, period_s: float) -> dict[str, Any]:
-    """The controller settings the plant's NOMINAL set-up implies (module docstring).
-
-    Nominal: the reference plant file as written, before the scenario's plant overrides
-    and queue depth, which stand for the as-built, off-nominal truth the controller is not
-    told (docs/control.md "The improved law off-nominal"): a real controller knows the
-    design geometry, speed and delay with their tolerances, not the bench's exact values.
-    """
-    nominal = ref.docking
-    return {
-        "sync": {"period": period_s},
-        "docking": {
-            "pre_dock_joints": [float(a) for a in ref.start_joint_angles],
-            "lever_arm_initial": nominal.effector_length + ref.start_height,
-            "tighten_speed": nominal.tighten_speed,
-            "seat_travel": ref.start_height + nominal.latch_depth,
-        },
-        "delays": {"communication": ref.comm_delay_s},  # the whole loop, nominal
-    }
-
-
-def nominal_controller_overrides(scenario: Scenario) -> dict[str, Any]:
-    """`plant_controller_overrides` of the scenario's plant file and topology period."""
-    period_s = load_topology(scenario.topology_path()).sync_period_us * 1e-6
-    return plant_controller_overrides(load_reference_run(scenario.plant_path()), period_s)
-
-
-def run_controller_config(scenario: Scenario, out: Path) -> Path:
-    """Write the run's controller YAML to `out`: the base file, the plant's nominal set-up,
-    then the scenario's overrides (module docstring); hil/bench/controller_check.py has
-    the controller validate the same file before any bench starts."""
-    overrides = deep_merge(nominal_controller_overrides(scenario),
-                           thaw(scenario.controller.overrides))
-    return derive_controller_config(out, overrides, scenario.controller_config_path())
 
 
 def _timeline(scenario: Scenario) -> list[TimedAction]:
