@@ -1,5 +1,6 @@
 """The bus-log writer process: python-can encoding, file writing and bit counting, off the
-bench process's GIL.
+bench process's GIL; it also writes the run's record stream (JSON lines,
+hil/bench/record_stream.py), for the same reasons.
 
 In lockstep, a writer *thread* cost ~1 ms of every 5.8 ms bench cycle: its Python work
 (`can.Logger`, `frame_bits`) competed for the GIL with the loop and the bridge threads. So
@@ -31,7 +32,10 @@ leaves no child process behind; so a bench (its three logs) pays one start. An `
 handler closes a writer still open at interpreter exit.
 
 Protocol, both ways: 4-byte big-endian length, then a pickle. Requests ("open", id, path)
-and ("frames", id, [tuple, ...]) have no reply (frame tuples in `FIELDS` order); ("close",
+and ("frames", id, [tuple, ...]) have no reply (frame tuples in `FIELDS` order), nor have
+("lines_open", id, path) and ("lines", id, [object, ...]) (a JSON-lines file: each object
+one line, the batch handed to the kernel at once; ("lines_close", id) → ("lines_closed", id,
+first error) after an fsync); ("close",
 id) → ("closed", id, frames, times, bits, first error, error of the logger's stop), times
 and bits as arrays (compact: a long session has millions of frames); ("ping", 0)
 → ("pong", 0). Nobody waits for the writer's start (~0.3 s): BusLog tries the path
@@ -45,6 +49,8 @@ from __future__ import annotations
 import atexit
 import contextlib
 import fcntl
+import json
+import math
 import os
 import pickle
 import select
@@ -60,7 +66,7 @@ from typing import IO, Any
 
 from hil.bench.blf_fast import FastBlf
 
-__all__ = ["FIELDS", "BusLogError", "WriterProcess", "acquire", "release"]
+__all__ = ["FIELDS", "BusLogError", "WriterProcess", "acquire", "json_line", "release"]
 
 FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame",
           "is_error_frame", "is_rx", "channel", "dlc", "data", "is_fd", "bitrate_switch",
@@ -151,6 +157,31 @@ class WriterProcess:
             self._check(path)
             for data in messages:
                 self._write(data, SEND_TIMEOUT_S, path)
+
+    def open_lines(self, path: Path) -> int:
+        """Have the writer create (truncate) the JSON-lines file `path`; its id. No reply,
+        like `open`: a failure comes back with `close_lines`."""
+        with self._lock:
+            self._next_id += 1
+            lines_id = self._next_id
+            self._check(path)
+            self._write(pickle.dumps(("lines_open", lines_id, str(path))), SEND_TIMEOUT_S,
+                        path)
+        return lines_id
+
+    def send_lines(self, lines_id: int, items: Sequence[Any], path: Path) -> None:
+        """Ship objects to append to the file as JSON lines (no reply)."""
+        data = pickle.dumps(("lines", lines_id, list(items)), protocol=pickle.HIGHEST_PROTOCOL)
+        with self._lock:
+            self._check(path)
+            self._write(data, SEND_TIMEOUT_S, path)
+
+    def close_lines(self, lines_id: int, path: Path) -> BaseException | None:
+        """Close the file (flushed and fsynced); the first error writing it, if any."""
+        with self._lock:
+            reply = self._transact(("lines_close", lines_id), CLOSE_TIMEOUT_S, path)
+        error: BaseException | None = reply[2]
+        return error
 
     def close_log(self, log_id: int, path: Path) -> tuple[
             int, list[tuple[float, int]], BaseException | None, BaseException | None]:
@@ -347,6 +378,61 @@ class _Log:
         return None
 
 
+def _plain(value: Any) -> Any:
+    """JSON types, non-finite floats as the strings nan/inf/-inf (record.json's form)."""
+    if isinstance(value, float):
+        if value != value:
+            return "nan"
+        if value in (math.inf, -math.inf):
+            return "inf" if value > 0 else "-inf"
+        return value
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def json_line(item: Any) -> bytes:
+    """One object as one JSON line (strict JSON, keys in the order given)."""
+    return (json.dumps(_plain(item), ensure_ascii=False, allow_nan=False,
+                       separators=(",", ":"), default=float) + "\n").encode("utf-8")
+
+
+class _Lines:
+    """One open JSON-lines file in the writer (the record stream)."""
+
+    def __init__(self, path: str) -> None:
+        self.error: BaseException | None = None
+        self.file: IO[bytes] | None = None
+        try:
+            self.file = open(path, "wb")  # noqa: SIM115 (closed in close)
+        except OSError as exc:
+            self.error = exc
+
+    def write(self, items: list[Any]) -> None:
+        if self.file is None or self.error is not None:
+            return
+        try:
+            self.file.write(b"".join(json_line(item) for item in items))
+            self.file.flush()  # in the kernel now: it survives any process's death
+        except (OSError, TypeError, ValueError) as exc:
+            self.error = exc
+
+    def close(self, sync: bool = True) -> BaseException | None:
+        if self.file is None:
+            return self.error
+        try:
+            self.file.flush()
+            if sync:
+                os.fsync(self.file.fileno())
+            self.file.close()
+        except OSError as exc:
+            self.error = self.error or exc
+        self.file = None
+        return self.error
+
+
 def _read_message(stream: IO[bytes]) -> tuple[Any, ...] | None:
     """The next request, or None at EOF (a request cut short by the parent's death too)."""
     header = stream.read(_HEADER)
@@ -364,6 +450,7 @@ def serve(requests: IO[bytes], replies: IO[bytes]) -> None:
     """Answer requests until EOF; then stop every logger still open, so each file is
     complete whatever happened to the bench process."""
     logs: dict[int, _Log] = {}
+    lines: dict[int, _Lines] = {}
 
     def reply(message: tuple[Any, ...]) -> None:
         data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
@@ -376,7 +463,17 @@ def serve(requests: IO[bytes], replies: IO[bytes]) -> None:
     try:
         while (message := _read_message(requests)) is not None:
             kind, log_id = message[0], message[1]
-            if kind == "frames":
+            if kind == "lines":
+                target = lines.get(log_id)
+                if target is not None:
+                    target.write(message[2])
+            elif kind == "lines_open":
+                lines[log_id] = _Lines(message[2])
+            elif kind == "lines_close":
+                target = lines.pop(log_id, None)
+                error = RuntimeError("unknown file") if target is None else target.close()
+                reply(("lines_closed", log_id, None if error is None else _portable(error)))
+            elif kind == "frames":
                 log = logs.get(log_id)
                 if log is not None:
                     log.write(message[2])
@@ -397,6 +494,8 @@ def serve(requests: IO[bytes], replies: IO[bytes]) -> None:
     finally:
         for log in logs.values():
             log.stop()
+        for target in lines.values():
+            target.close(sync=False)
 
 
 def main() -> None:

@@ -204,6 +204,8 @@ class Bench:
         except BenchError as exc:
             self.result.errors.append(str(exc))
         finally:
+            if not self.result.bench_s:  # interrupted or failed: the bench time reached
+                self.result.bench_s = self.control_time
             self._shutdown()
             self.result.wall_s = time.perf_counter() - t0
         return self.result

@@ -3,6 +3,10 @@
 `run_scenario` is what `hil run`, `hil accept` and the pytest plugin call. The record is
 written at the start (verdict ABORTED) and again at the end in a `finally`, so a crash or
 Ctrl-C still leaves record.json, the bus logs and the controller's logs in the directory.
+Meanwhile the record is streamed (record.stream.jsonl, hil/bench/record_stream.py): a
+SIGKILL leaves everything up to ~0.25 s of wall time before it, from which `hil report`
+rebuilds the record (hil/scenario/rebuild.py). The stream's end line is written after the
+final record.json: a stream without one is a run that did not finish.
 
 What the scenario does not say is derived from the plant file (docs/harness.md): the
 drives start at its start pose, which is also the controller's pre-dock pose (the paper's
@@ -26,6 +30,7 @@ from typing import Any
 from hil.bench.actions import fault_action
 from hil.bench.controller_config import deep_merge, derive_controller_config
 from hil.bench.controller_process import CYCLE_LOG_FILE
+from hil.bench.record_stream import RecordStream
 from hil.bench.runner import (
     Bench,
     BenchResult,
@@ -44,11 +49,11 @@ from hil.scenario import (
     Scenario,
     Series,
     Timing,
-    evaluate_all,
     outcome,
 )
-from hil.scenario.controller_outcome import cut_windows, judge, seen_outcome
+from hil.scenario.controller_outcome import judge_run, seen_outcome
 from hil.scenario.spec import AFTER_EXIT_S, thaw
+from hil.scenario.stream import STREAM_FILE
 from hil.topology import Topology, load_topology
 
 Progress = Callable[[str], None]
@@ -174,6 +179,7 @@ def run_scenario(
     writer = RecordWriter(out)
     record = RunRecord(scenario=scenario.to_mapping(), seeds={"bench": scenario.bench.seed})
     writer.write(record)
+    stream = _open_stream(out, record, log_suffix)
     say = progress or (lambda _text: None)
     t0 = time.perf_counter()
     result: BenchResult | None = None
@@ -182,8 +188,16 @@ def run_scenario(
         settings = dataclasses.replace(settings, log_suffix=log_suffix)
         record.notes.append(f"mode {settings.mode}; Maestro queue depth "
                             f"{settings.topology.queue_depth} cycles")
+        if stream is not None:
+            stream.note(record.notes[-1])
         say(f"{scenario.name}: bench up, controller starting ({settings.mode})")
-        result = Bench(settings, out).run()
+        bench = Bench(settings, out)
+        if stream is not None:
+            stream.follow(bench)
+        result = bench.run()
+        if stream is not None:
+            stream.controller(result.controller_argv, result.controller_exit,
+                              result.controller_stopped)
         series, events = _series(result), _events(result)
         record.series_path = writer.write_series(series)
         record.events = list(events)
@@ -193,10 +207,8 @@ def run_scenario(
                             cycle_log=out / CYCLE_LOG_FILE)
         record.controller = ControllerInfo(result.controller_argv, result.controller_exit,
                                            result.controller_stderr, seen.to_dict())
-        measured = evaluate_all(scenario.measurements, series, events)
-        if seen.died_mid_run and seen.t is not None:
-            measured = cut_windows(scenario.measurements, measured, seen.t)
-        record.measurements = [judge(scenario.expectation, seen), *measured]
+        record.measurements = judge_run(scenario.expectation, scenario.measurements, series,
+                                        events, seen)
         record.notes += result.errors
         if result.interrupted:
             record.verdict = "ABORTED"
@@ -231,4 +243,22 @@ def run_scenario(
 
         record.finished = now_iso()
         writer.write(record)
+        if stream is not None:
+            problem = stream.close({"verdict": record.verdict, "bench_s": bench_s,
+                                    "wall_s": wall})
+            if problem is not None:
+                record.notes.append(f"record stream: {problem}")
+                writer.write(record)
     return record
+
+
+def _open_stream(out: Path, record: RunRecord, log_suffix: str) -> RecordStream | None:
+    """The run's record stream, or None (noted in the record) when it cannot be opened."""
+    header = {"scenario": record.scenario, "seeds": record.seeds,
+              "versions": record.versions, "started": record.started,
+              "log_suffix": log_suffix}
+    try:
+        return RecordStream(out / STREAM_FILE, header)
+    except Exception as exc:  # the run goes on; only a kill would lose its record
+        record.notes.append(f"record stream: {type(exc).__name__}: {exc}")
+        return None

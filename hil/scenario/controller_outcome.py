@@ -26,7 +26,10 @@ bench did not send, crashed (an exit code it does not document, or no end line i
 cycle log), lost its bus (exit 5), interrupted by someone else (130), did not stop on the
 bench's SIGTERM — or never reached the control phase (its boot exits are the bench's
 problem to report, not a docking outcome). :func:`cut_windows` marks the measurements
-whose window the death cut (``CUT``: neither PASS nor FAIL).
+whose window the death cut (``CUT``: neither PASS nor FAIL); :func:`judge_run` is both
+together. A bench killed while the controller ran (a record rebuilt from its stream,
+hil/scenario/rebuild.py) cannot say how the controller ended: :func:`bench_killed` gives
+the outcome CUT, and the windows the kill cut are CUT too.
 """
 
 from __future__ import annotations
@@ -41,7 +44,8 @@ from typing import Any
 from . import _check as c
 from ._check import FieldError
 from .events import EventLog
-from .measurements import MeasurementResult, MeasurementSpec
+from .measurements import MeasurementResult, MeasurementSpec, evaluate_all
+from .series import Series
 
 __all__ = [
     "EXIT_NAMES",
@@ -49,8 +53,10 @@ __all__ = [
     "TRIP_REASONS",
     "Expectation",
     "SeenOutcome",
+    "bench_killed",
     "cut_windows",
     "judge",
+    "judge_run",
     "read_cycle_log",
     "seen_outcome",
 ]
@@ -336,20 +342,51 @@ def _mismatch(expect: Expectation, seen: SeenOutcome) -> str:
 
 
 def cut_windows(specs: Iterable[MeasurementSpec], results: Sequence[MeasurementResult],
-                died_at: float) -> list[MeasurementResult]:
-    """Each result whose window reaches the controller's death at ``died_at`` (or could not
-    be placed: an anchor event that never came, a ``time_between`` without its end) marked
-    ``CUT``, with its value kept and a note; the windows wholly before it stay judged."""
+                died_at: float, cause: str = "the controller's death") -> list[MeasurementResult]:
+    """Each result whose window reaches ``died_at`` (or could not be placed: an anchor event
+    that never came, a ``time_between`` without its end) marked ``CUT``, with its value kept
+    and a note naming ``cause``; the windows wholly before it stay judged, and a result
+    already CUT stays as it is."""
     out = []
     for spec, result in zip(specs, results, strict=True):
+        if result.verdict == "CUT":
+            out.append(result)
+            continue
         unplaced = result.window is None or (spec.kind == "time_between"
                                              and result.verdict == "ERROR")
         if unplaced or result.window[1] >= died_at - 1e-9:  # type: ignore[index]
             where = ("its window could not be placed" if unplaced else
                      f"its window [{result.window[0]:g}, {result.window[1]:g}] s "  # type: ignore[index]
                      "reaches it")
-            note = f"cut by the controller's death at t = {died_at:g} s: {where}"
+            note = f"cut by {cause} at t = {died_at:g} s: {where}"
             result = replace(result, verdict="CUT",
                              note=f"{note}; {result.note}" if result.note else note)
         out.append(result)
     return out
+
+
+def judge_run(expect: Expectation, specs: Sequence[MeasurementSpec], series: Series,
+              events: EventLog, seen: SeenOutcome) -> list[MeasurementResult]:
+    """The run's results: the controller's outcome first, then every measurement, the
+    windows the controller's death cut marked CUT (what run_scenario and a rebuilt record
+    both judge by)."""
+    measured = evaluate_all(specs, series, events)
+    if seen.died_mid_run and seen.t is not None:
+        measured = cut_windows(specs, measured, seen.t)
+    return [judge(expect, seen), *measured]
+
+
+def bench_killed(expect: Expectation, seen: SeenOutcome, last_t: float | None
+                 ) -> MeasurementResult:
+    """The ``controller_outcome`` result of a run whose bench was killed while the
+    controller still ran: CUT, its outcome unknown (what its cycle log says is noted)."""
+    expected = 130 if expect.exit == "running" else int(expect.exit)
+    at = "before the control phase" if last_t is None else f"at t = {last_t:g} s"
+    note = (f"cut by the bench's death {at} (bench time): the controller was still running; "
+            f"expected {expect.describe()}")
+    if seen.end is not None:
+        note += (f"; its cycle log ends with exit {seen.end.get('exit_code')}: "
+                 f"{seen.end.get('reason', '')}")
+    window = None if last_t is None else (last_t, last_t)
+    return MeasurementResult(OUTCOME, None, "exit code", float(expected), float(expected),
+                             "CUT", note, window)
