@@ -8,7 +8,8 @@ import sys
 from collections.abc import Sequence
 
 # Subcommand modules; each exposes register(subparsers) that adds a parser with func set.
-COMMAND_MODULES: tuple[str, ...] = ("bench", "bridge", "device", "monitor", "run", "accept")
+COMMAND_MODULES: tuple[str, ...] = ("bench", "bridge", "device", "monitor", "run", "accept",
+                                     "report")
 
 EXIT_USAGE = 2
 

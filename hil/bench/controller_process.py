@@ -22,6 +22,7 @@ BUS_ARGS = "{bus_args}"
 CONFIG_ARG = "{config}"
 CYCLE_LOG_ARG = "{cycle_log}"
 CYCLE_LOG_FILE = "controller.cycles.jsonl"  # in the run directory: what {cycle_log} becomes
+STDERR_FILE = "controller.stderr.log"  # in the run directory
 TERMINATE_GRACE_S = 5.0
 
 
@@ -56,7 +57,7 @@ class ControllerProcess:
         self.argv = expand_argv(argv, bus, values)
         self.directory = directory
         self.stdout_path = directory / "controller.stdout.log"
-        self.stderr_path = directory / "controller.stderr.log"
+        self.stderr_path = directory / STDERR_FILE
         self.env = dict(os.environ)
         for key, variable in (("interface", "CAN_INTERFACE"), ("channel", "CAN_CHANNEL"),
                               ("bitrate", "CAN_BITRATE")):

@@ -29,7 +29,7 @@ from typing import Any
 
 from hil.bench.actions import fault_action
 from hil.bench.controller_config import deep_merge, derive_controller_config
-from hil.bench.controller_process import CYCLE_LOG_FILE
+from hil.bench.controller_process import CYCLE_LOG_FILE, STDERR_FILE
 from hil.bench.record_stream import RecordStream
 from hil.bench.runner import (
     Bench,
@@ -256,7 +256,8 @@ def _open_stream(out: Path, record: RunRecord, log_suffix: str) -> RecordStream 
     """The run's record stream, or None (noted in the record) when it cannot be opened."""
     header = {"scenario": record.scenario, "seeds": record.seeds,
               "versions": record.versions, "started": record.started,
-              "log_suffix": log_suffix}
+              "log_suffix": log_suffix, "cycle_log": CYCLE_LOG_FILE,
+              "controller_stderr": STDERR_FILE}
     try:
         return RecordStream(out / STREAM_FILE, header)
     except Exception as exc:  # the run goes on; only a kill would lose its record

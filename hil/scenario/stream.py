@@ -4,7 +4,8 @@ object a line, appended while the bench runs (hil/bench/record_stream.py writes 
 Lines, each with its ``kind``:
 
 * ``header`` (first): ``format``, ``scenario`` (the complete mapping, as in record.json),
-  ``seeds``, ``versions``, ``started``, ``log_suffix`` (the bus logs' format);
+  ``seeds``, ``versions``, ``started``, ``log_suffix`` (the bus logs' format), and the
+  names of the controller's ``cycle_log`` and ``controller_stderr`` in the directory;
 * ``note``: ``text``, a note of the record (mode, queue depth);
 * ``columns``: ``names``, the series' columns, before the first row;
 * ``row``: ``v``, one row's values in that order (one row a host SYNC of the control phase);
