@@ -274,6 +274,49 @@ def _accept_bad_suite(tmp: Path) -> Outcome:
     return _run([*HIL, "accept", str(tmp / "missing.yaml"), "-o", str(tmp / "out")])
 
 
+# -- hil report -------------------------------------------------------------------------------
+
+REPORT = "hil report"
+
+
+def _killed_run_dir(tmp: Path) -> Path:
+    """A run directory as a SIGKILLed bench leaves it: a record stream without its end."""
+    from types import SimpleNamespace
+
+    from hil.bench.record_stream import RecordStream
+    from hil.bench.runner import BenchResult
+    from hil.scenario import Event, load_scenario
+    from hil.scenario.stream import STREAM_FILE
+
+    directory = tmp / "run"
+    directory.mkdir()
+    result = BenchResult(events=[Event("control_start", 0.0, 0)])
+    result.rows += [{"t": 0.05 * c, "cycle": float(c), "contact_fz": 3.0 * c}
+                    for c in range(100)]
+    stream = RecordStream(directory / STREAM_FILE,
+                          {"scenario": load_scenario("fig8_paper").to_mapping()})
+    stream.follow(SimpleNamespace(result=result, controller=None))
+    stream.close()
+    return directory
+
+
+@case(REPORT, "report written (whatever the run's verdict)", 0)
+def _report_done(tmp: Path) -> Outcome:
+    return _run([*HIL, "report", str(_killed_run_dir(tmp))])
+
+
+@case(REPORT, "the report cannot be written", 1)
+def _report_not_written(tmp: Path) -> Outcome:
+    directory = _killed_run_dir(tmp)
+    (directory / "plot.png").mkdir()  # a directory where the plot goes (root ignores modes)
+    return _run([*HIL, "report", str(directory)])
+
+
+@case(REPORT, "bad input: no run in RUN_DIR, or not a record stream", 2)
+def _report_no_run(tmp: Path) -> Outcome:
+    return _run([*HIL, "report", str(tmp)])
+
+
 # -- the tests --------------------------------------------------------------------------------
 
 
