@@ -30,6 +30,7 @@ import can
 
 from hil.bench import buslog_writer
 from hil.bench.buslog_writer import BusLogError
+from hil.canopen.busload import load_per_window
 from hil.canopen.hub import Direction, FrameHub
 
 __all__ = ["FLUSH_PERIOD_S", "BusLog", "BusLogError"]
@@ -51,6 +52,10 @@ class BusLog:
         self.frames = 0
         self.bits: list[tuple[float, int]] = []  # (bench time s, exact frame bits)
         self.error: BaseException | None = None
+        # Bench time of the first frame shipped: python-can's writers stamp a log's frames
+        # relative to its first (a .blf keeps no start before 1990), so a reader of the file
+        # needs it to put them back on the bench clock (hil/scenario/rebuild.py).
+        self.first_time: float | None = None
         self._hub: FrameHub | None = None
         self._pending: list[tuple[Any, ...]] = []
         self._append = self._pending.append
@@ -101,6 +106,8 @@ class BusLog:
                 return
             batch = pending[:n]
             del pending[:n]
+            if self.first_time is None:
+                self.first_time = batch[0][0]
             if self.error is not None and isinstance(self.error, BusLogError):
                 return  # the writer is gone: nothing more can be written
             try:
@@ -110,18 +117,8 @@ class BusLog:
 
     def load_per_cycle(self, starts: list[float], period: float, bitrate: int) -> list[float]:
         """Bus load in % of `bitrate` over [start, start + period) for each start (s)."""
-        import bisect
-
-        times = [t for t, _ in self.bits]
-        cumulative = [0]
-        for _, b in self.bits:
-            cumulative.append(cumulative[-1] + b)
-        out = []
-        for start in starts:
-            i = bisect.bisect_left(times, start - 1e-9)
-            j = bisect.bisect_left(times, start + period - 1e-9)
-            out.append(100.0 * (cumulative[j] - cumulative[i]) / (period * bitrate))
-        return out
+        return load_per_window([t for t, _ in self.bits], [b for _, b in self.bits], starts,
+                               period, bitrate)
 
     def close(self) -> None:
         """Detach, ship the last frames, stop the file; then `frames`, `bits` and `error`

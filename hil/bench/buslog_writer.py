@@ -65,8 +65,10 @@ from pathlib import Path
 from typing import IO, Any
 
 from hil.bench.blf_fast import FastBlf
+from hil.canopen.busload import ERROR_FRAME_BITS, logged_frame_bits
 
-__all__ = ["FIELDS", "BusLogError", "WriterProcess", "acquire", "json_line", "release"]
+__all__ = ["ERROR_FRAME_BITS", "FIELDS", "BusLogError", "WriterProcess", "acquire", "json_line",
+           "release"]
 
 FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame",
           "is_error_frame", "is_rx", "channel", "dlc", "data", "is_fd", "bitrate_switch",
@@ -80,7 +82,6 @@ EXIT_TIMEOUT_S = 30.0  # s to exit after EOF: the frames still in the pipe, the 
 PIPE_BYTES = 1 << 20  # the pipe to the writer: ~28,000 frames (Linux's default maximum)
 WRITER_NICE = 5  # a lower priority (CFS weight ~1/3 of the bench's)
 BATCH_FRAMES = 500  # frames per message: a SIGKILL mid-write loses at most one message
-ERROR_FRAME_BITS = 23  # bits an error frame holds the bus at most: the load it counts
 _HEADER = 4
 
 
@@ -329,8 +330,6 @@ class _Log:
     def write(self, batch: list[tuple[Any, ...]]) -> None:
         from can import Message
 
-        from hil.canopen.busload import frame_bits_of
-
         if self.error is not None or self.logger is None:
             return
         write, add_time, add_bits = (self.logger.on_message_received, self.times.append,
@@ -356,17 +355,10 @@ class _Log:
                 return
             self.frames += 1
             add_time(timestamp)
-            # An error frame is logged like any frame; on the wire it takes at most
-            # ERROR_FRAME_BITS (12 flag bits with superposition, 8 delimiter, 3 intermission).
-            # A CAN FD frame (none of the emulated devices sends one) is logged and counts no
-            # bits: busload.py has no FD bit timing.
-            if is_error_frame:
-                add_bits(ERROR_FRAME_BITS)
-            elif is_fd:
-                add_bits(0)
-            else:
-                add_bits(frame_bits_of(arbitration_id, is_extended_id, is_remote_frame, False,
-                                       False, dlc, data))
+            # An error frame or a CAN FD frame is logged like any frame; the load it counts:
+            # busload.logged_frame_bits.
+            add_bits(logged_frame_bits(arbitration_id, is_extended_id, is_remote_frame, is_fd,
+                                       is_error_frame, dlc, data))
 
     def stop(self) -> BaseException | None:
         if self.logger is None:

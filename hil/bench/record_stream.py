@@ -25,8 +25,9 @@ kernel crash only, not a killed process, and would put the disk's latency into e
 flush; the file is fsynced once when it is closed, like record.json.
 
 The columns are the first row's (every row has the same ones: runner.SIGNALS and the F/T
-reading); the ``load_<bus>`` columns, computed from the bus logs when the bench closes,
-are in series.csv only.
+reading). The ``load_<bus>`` columns are computed from the bus logs when the bench closes;
+the stream has what they are computed from (the ``clock`` line: the control start on the
+bus logs' clock, the window, the bitrates), and a rebuild computes them from the logs.
 """
 
 from __future__ import annotations
@@ -39,7 +40,9 @@ from typing import Any
 
 from hil.bench import buslog_writer
 from hil.bench.buslog_writer import BusLogError
+from hil.bench.runner import LOAD_WINDOW_CYCLES
 from hil.scenario.stream import (
+    CLOCK,
     COLUMNS,
     CONTROLLER,
     END,
@@ -75,6 +78,7 @@ class RecordStream:
         self._rows = self._events = self._errors = 0
         self._columns: tuple[str, ...] | None = None
         self._exit_sent = False
+        self._clock_sent = False
         self._t0 = time.perf_counter()
         self._closed = False
         self._writer = buslog_writer.acquire()
@@ -138,6 +142,8 @@ class RecordStream:
             return []
         result = bench.result
         out: list[dict[str, Any]] = []
+        if not self._clock_sent and getattr(bench, "control_start_s", None) is not None:
+            out.append(self._clock_item(bench))
         rows = result.rows[self._rows:]
         if rows:
             if self._columns is None:
@@ -158,6 +164,14 @@ class RecordStream:
         self._errors += len(errors)
         out += [{"kind": ERROR, "text": text} for text in errors]
         return out
+
+    def _clock_item(self, bench: Any) -> dict[str, Any]:
+        """What the bus load of a row is computed from (runner.Bench._add_bus_load)."""
+        self._clock_sent = True
+        return {"kind": CLOCK, "control_start_s": bench.control_start_s,
+                "period_s": bench.period_s,
+                "load_window_s": LOAD_WINDOW_CYCLES * bench.period_s,
+                "bitrates": dict(bench.arm.bitrates), "log_starts": bench.bus_log_starts}
 
     def _exit_item(self, bench: Any) -> dict[str, Any]:
         """The controller ended on its own during the run (the bench's controller_exit)."""

@@ -216,6 +216,18 @@ class Bench:
         return self.control_cycle * self._period_s
 
     @property
+    def control_start_s(self) -> float | None:
+        """Bench-clock time (s) of t = 0, the control start (None before it): the clock of
+        the bus logs' time stamps."""
+        return None if self._start_us is None else self._start_us * 1e-6
+
+    @property
+    def bus_log_starts(self) -> dict[str, float | None]:
+        """Per bus, the bench time of its log's first frame (BusLog.first_time)."""
+        return {name: log.first_time
+                for name, log in zip(self.result.bus_logs, self._logs, strict=False)}
+
+    @property
     def control_cycle(self) -> int:
         if self._start_sync is None or self.arm is None:
             return 0

@@ -24,18 +24,21 @@ from __future__ import annotations
 import bisect
 import functools
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import can
 
 __all__ = [
+    "ERROR_FRAME_BITS",
     "BusLoad",
     "BusLoadMeter",
     "crc15",
     "frame_bits",
     "frame_bits_of",
+    "load_per_window",
+    "logged_frame_bits",
     "max_frame_bits",
     "max_frames_per_second",
     "nominal_frame_bits",
@@ -188,6 +191,39 @@ def _bits_of(header: int, header_bits: int, payload: bytes) -> int:
         crc = ((crc << 8) & _CRC_MASK) ^ table[((crc >> 7) ^ byte) & 0xFF]
     nbits = body_bits + CRC_BITS
     return nbits + _stuff_count((body << CRC_BITS) | crc, nbits) + TAIL_BITS
+
+
+#: Bits a logged error frame holds the bus at most (12 flag bits with superposition,
+#: 8 delimiter, 3 intermission): the load a bus log counts for it.
+ERROR_FRAME_BITS = 23
+
+
+def logged_frame_bits(arbitration_id: int, is_extended_id: bool, is_remote_frame: bool,
+                      is_fd: bool, is_error_frame: bool, dlc: int, data: bytes) -> int:
+    """The bits a bus log counts for a frame: `frame_bits_of`, an error frame
+    ERROR_FRAME_BITS, a CAN FD frame 0 (none of the emulated devices sends one, and there
+    is no FD bit timing here)."""
+    if is_error_frame:
+        return ERROR_FRAME_BITS
+    if is_fd:
+        return 0
+    return frame_bits_of(arbitration_id, is_extended_id, is_remote_frame, False, False, dlc,
+                         data)
+
+
+def load_per_window(times: Sequence[float], bits: Sequence[int], starts: Iterable[float],
+                    window: float, bitrate: int) -> list[float]:
+    """Bus load in % of `bitrate` over [start, start + window) for each start (s), from the
+    frames' time stamps (s, ascending) and bit counts."""
+    cumulative = [0]
+    for b in bits:
+        cumulative.append(cumulative[-1] + b)
+    out = []
+    for start in starts:
+        i = bisect.bisect_left(times, start - 1e-9)
+        j = bisect.bisect_left(times, start + window - 1e-9)
+        out.append(100.0 * (cumulative[j] - cumulative[i]) / (window * bitrate))
+    return out
 
 
 def nominal_frame_bits(data_bytes: int, *, extended: bool = False) -> int:

@@ -5,7 +5,9 @@ A stream with its end line belongs to a run that finished: its record.json and s
 are final and are taken as they are. Without one (the bench was killed: SIGKILL, the
 machine's OOM killer, a lost container) the record is rebuilt from what the stream holds:
 verdict ABORTED, ``timing.bench_s`` the last row's bench time, the events, notes and errors
-streamed, the controller's outcome and the measurements judged as run_scenario judges them
+streamed, the ``load_<bus>`` columns computed from the bus logs (complete after any kill:
+hil/bench/buslog.py), the controller's outcome and the measurements judged as run_scenario
+judges them
 (controller_outcome.judge_run) on the series that is there. Then every window the kill cut,
 or that could not be placed (an anchor event that had not come yet), is CUT
 (``cut by the bench's death at t = …``), and so is the controller's outcome when the bench
@@ -35,7 +37,7 @@ from .record import RECORD_FILE, SERIES_FILE, ControllerInfo, RunRecord, Timing,
 from .series import Series
 from .stream import STREAM_FILE, StreamedRun, StreamError, read_stream
 
-__all__ = ["RunReport", "report_of"]
+__all__ = ["RunReport", "report_of", "with_bus_loads"]
 
 STDERR_LINES = 40  # the controller's stderr lines a record keeps (as the bench does)
 
@@ -100,7 +102,9 @@ def _rebuilt(run: StreamedRun, where: Path) -> RunReport:
         expect = Expectation.from_mapping(scenario.get("expect"), "scenario.expect")
     except FieldError as exc:
         raise StreamError(f"{file}: {exc}") from None
-    series, events = run.series, EventLog(run.events)
+    bus_logs = _bus_logs(where, str(header.get("log_suffix", ".blf")))
+    series, load_notes = with_bus_loads(run.series, where, bus_logs, run.clock)
+    events = EventLog(run.events)
     last_t = run.last_t
     cycle_log = where / str(header.get("cycle_log", ""))
     ctl = run.controller or {}
@@ -116,7 +120,7 @@ def _rebuilt(run: StreamedRun, where: Path) -> RunReport:
     measured = cut_windows(specs, measured, 0.0 if last_t is None else last_t,
                            cause="the bench's death")
     at = "no row" if last_t is None else f"its last row at t = {last_t:g} s (bench time)"
-    notes = [*run.notes, *run.errors,
+    notes = [*run.notes, *run.errors, *load_notes,
              f"rebuilt from {STREAM_FILE} (hil report): the run did not finish; {at}"
              + ("" if run.wall_s is None else
                 f", last written {run.wall_s:.1f} s of wall time after the start")]
@@ -129,7 +133,7 @@ def _rebuilt(run: StreamedRun, where: Path) -> RunReport:
         measurements=[outcome, *measured],
         events=list(run.events),
         series_path=SERIES_FILE if len(series) else None,
-        bus_logs=_bus_logs(where, str(header.get("log_suffix", ".blf"))),
+        bus_logs=bus_logs,
         seeds={str(k): int(v) for k, v in (header.get("seeds") or {}).items()},
         versions={str(k): str(v) for k, v in (header.get("versions") or {}).items()},
         controller=ControllerInfo(list(ctl.get("argv") or []), exit_code,
@@ -141,6 +145,63 @@ def _rebuilt(run: StreamedRun, where: Path) -> RunReport:
         location=where,
     )
     return RunReport(record, series, specs, rebuilt=True)
+
+
+def with_bus_loads(series: Series, where: Path, bus_logs: Mapping[str, str],
+                   clock: Mapping[str, Any] | None) -> tuple[Series, list[str]]:
+    """``series`` with its ``load_<bus>`` columns computed from the bus logs as the bench
+    computes them when it closes (runner.Bench._add_bus_load: the frames of the window
+    that ends at the row's cycle end), and notes on the logs that could not be read."""
+    if clock is None or not len(series):
+        return series, []
+    from hil.canopen.busload import load_per_window
+
+    period, window = clock["period_s"], clock["load_window_s"]
+    starts = [clock["control_start_s"] + t + period - window for t in series.t.tolist()]
+    columns: dict[str, Any] = {name: series.column(name) for name in series.names}
+    notes = []
+    for bus, bitrate in clock["bitrates"].items():  # the bench's order of the buses
+        name, start = bus_logs.get(bus), clock["log_starts"].get(bus)
+        if name is None:
+            notes.append(f"no bus log of {bus}: no load_{bus} column")
+            continue
+        if start is None:
+            notes.append(f"{name}: no load_{bus} column (the stream has no start for it)")
+            continue
+        try:
+            times, bits = _frames(where / name, start)
+        except Exception as exc:  # a log the kill left unreadable: the rest still counts
+            notes.append(f"{name}: no load_{bus} column: {type(exc).__name__}: {exc}")
+            continue
+        columns[f"load_{bus}"] = load_per_window(times, bits, starts, window, bitrate)
+    return Series.from_arrays(columns), notes
+
+
+def _frames(path: Path, start: float) -> tuple[list[float], list[int]]:
+    """A bus log's frames: bench times (s) and the bits each counts (as the writer counts).
+
+    python-can's writers stamp frames relative to the log's first (a .blf stores no start
+    time before 1990, and the bench clock starts at 0), so the first frame read is put at
+    ``start``, its bench time; then each stamp is rounded to the µs, the bench clock's unit
+    (stamps are µs / 1e6; a .blf keeps ns, truncated), so a frame at a window's edge stays
+    on its side of it.
+    """
+    import can
+
+    from hil.canopen.busload import logged_frame_bits
+
+    times: list[float] = []
+    bits: list[int] = []
+    offset: float | None = None
+    with can.LogReader(str(path)) as reader:
+        for msg in reader:
+            if offset is None:
+                offset = start - msg.timestamp
+            times.append(round(msg.timestamp + offset, 6))
+            bits.append(logged_frame_bits(msg.arbitration_id, msg.is_extended_id,
+                                          msg.is_remote_frame, msg.is_fd, msg.is_error_frame,
+                                          msg.dlc, bytes(msg.data)))
+    return times, bits
 
 
 def _bus_logs(where: Path, suffix: str) -> dict[str, str]:

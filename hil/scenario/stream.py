@@ -7,6 +7,10 @@ Lines, each with its ``kind``:
   ``seeds``, ``versions``, ``started``, ``log_suffix`` (the bus logs' format), and the
   names of the controller's ``cycle_log`` and ``controller_stderr`` in the directory;
 * ``note``: ``text``, a note of the record (mode, queue depth);
+* ``clock`` (once the control phase has started): ``control_start_s``, the bench-clock
+  time of t = 0, ``period_s``, ``load_window_s``, the buses' ``bitrates`` and
+  ``log_starts`` (per bus, the bench time of its log's first frame: python-can's writers
+  stamp frames relative to it): what the ``load_<bus>`` columns are computed from;
 * ``columns``: ``names``, the series' columns, before the first row;
 * ``row``: ``v``, one row's values in that order (one row a host SYNC of the control phase);
 * ``event``: ``name``, ``t``, ``cycle``, ``detail`` (faults are the events called ``fault``);
@@ -41,6 +45,7 @@ STREAM_FILE = "record.stream.jsonl"
 STREAM_FORMAT = 1
 HEADER, NOTE, COLUMNS, ROW, EVENT = "header", "note", "columns", "row", "event"
 ERROR, CONTROLLER, MARK, END = "error", "controller", "mark", "end"
+CLOCK = "clock"
 
 
 class StreamError(ValueError):
@@ -57,6 +62,7 @@ class StreamedRun:
     notes: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     controller: dict[str, Any] | None = None
+    clock: dict[str, Any] | None = None
     end: dict[str, Any] | None = None
     wall_s: float | None = None
     skipped: int = 0
@@ -112,6 +118,14 @@ def read_stream(path: str | os.PathLike[str]) -> StreamedRun:
                 run.errors.append(str(item["text"]))
             elif kind == CONTROLLER:
                 run.controller = dict(item)
+            elif kind == CLOCK:
+                run.clock = {"control_start_s": float(item["control_start_s"]),
+                             "period_s": float(item["period_s"]),
+                             "load_window_s": float(item["load_window_s"]),
+                             "bitrates": {str(k): int(v)
+                                          for k, v in item["bitrates"].items()},
+                             "log_starts": {str(k): None if v is None else float(v)
+                                            for k, v in item["log_starts"].items()}}
             elif kind == MARK:
                 run.wall_s = float(item["wall_s"])
             elif kind == END:

@@ -22,9 +22,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.scenario import Series, load_record
+from hil.scenario.rebuild import with_bus_loads
 from hil.scenario.stream import STREAM_FILE, read_stream
 
 pytestmark = pytest.mark.xdist_group("bench")
@@ -157,7 +159,10 @@ def test_a_sigkilled_run_keeps_its_record_and_hil_report_rebuilds_it(
     assert outcome.name == "controller_outcome" and outcome.verdict == "CUT"
     assert "bench's death" in outcome.note  # the controller still ran at the kill
     assert any(m.verdict == "CUT" for m in measured)  # the windows up to the end
-    assert len(Series.from_csv(out / "series.csv")) == len(cycles)
+    rebuilt = Series.from_csv(out / "series.csv")
+    assert len(rebuilt) == len(cycles)
+    assert {"load_host", "load_drive_a", "load_drive_b"} <= set(rebuilt.names)
+    assert 0.0 < float(np.max(rebuilt.column("load_host"))) < 100.0
     assert (out / "plot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "fig8_paper: ABORTED" in done.stdout and "controller_outcome" in done.stdout
     assert f"bench {last_t:.1f} s" in done.stdout
@@ -179,3 +184,9 @@ def test_a_sigint_run_records_the_bench_time_it_reached(tmp_path: Path) -> None:
     stream = read_stream(out)
     assert stream.finished and stream.end is not None
     assert stream.end["verdict"] == "ABORTED" and stream.end["bench_s"] == record.timing.bench_s
+    # what a rebuild makes of this stream is the series the run wrote, to the last bit: its
+    # rows, and the load_<bus> columns computed again from the bus logs
+    rebuilt, notes = with_bus_loads(stream.series, out, record.bus_logs, stream.clock)
+    assert notes == [] and rebuilt.names == series.names
+    for name in series.names:
+        assert np.array_equal(rebuilt.column(name), series.column(name), equal_nan=True), name
