@@ -12,8 +12,9 @@ appends its rows to ``BenchResult.rows`` as before; a flusher thread here takes 
 new every `FLUSH_PERIOD_S` of wall time (list slices, one GIL-atomic operation each),
 turns each row into its values in the first row's column order and ships the batch,
 pickled, to the bus-log writer process (hil/bench/buslog_writer.py), which encodes the
-JSON lines and writes them off the bench process's GIL: ~1 µs of bench CPU a row, where
-JSON encoding in-process would take ~27 µs (1.5 % of a 1.85 ms cycle).
+JSON lines and writes them off the bench process's GIL: ~6 µs of bench CPU a row, 0.5 %
+of the bench process's CPU (scripts/record_stream_cost.py), where JSON encoding in-process
+would take ~27 µs (1.5 % of a 1.85 ms cycle).
 
 Why it survives: the writer process is in its own process group and reads the pipe to
 its end after the bench dies, so every batch shipped before a kill reaches the file; the
