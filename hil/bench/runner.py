@@ -189,6 +189,8 @@ class Bench:
         except BenchError as exc:
             self.result.errors.append(str(exc))
         finally:
+            if not self.result.bench_s:  # interrupted or failed: the bench time reached
+                self.result.bench_s = self.control_time
             self._shutdown()
             self.result.wall_s = time.perf_counter() - t0
         return self.result
@@ -197,6 +199,18 @@ class Bench:
     def control_time(self) -> float:
         """s since the control start (SYNC time of the host bus)."""
         return self.control_cycle * self._period_s
+
+    @property
+    def control_start_s(self) -> float | None:
+        """Bench-clock time (s) of t = 0, the control start (None before it): the clock of
+        the bus logs' time stamps."""
+        return None if self._start_us is None else self._start_us * 1e-6
+
+    @property
+    def bus_log_starts(self) -> dict[str, float | None]:
+        """Per bus, the bench time of its log's first frame (BusLog.first_time)."""
+        return {name: log.first_time
+                for name, log in zip(self.result.bus_logs, self._logs, strict=False)}
 
     @property
     def control_cycle(self) -> int:
