@@ -25,6 +25,9 @@ length from 0 to `max_length(index, sub)` bytes (default `DEFAULT_MAX_VAR_LENGTH
 overrides in the constructor); longer writes abort with 0x06070012. Fixed-size types need
 exactly their size (0x06070010).
 
+An entry starts with (and resets to) its ParameterValue where the EDS/DCF gives one, else
+its DefaultValue, else zero: "defaults" below means that value.
+
 Dummy entries 0x0002–0x0007 (declared by the EDS's [DummyUsage]) are kept so RPDO mappings
 may reference them: they are PDO-mappable, an SDO read gives the type's length in bits as
 UNSIGNED32 and an SDO write is refused as read-only.
@@ -396,7 +399,11 @@ class ObjectStore:
 
     @staticmethod
     def _default_bytes(meta: _Meta) -> bytes:
-        default = meta.var.default
+        """The value an entry starts with: the EDS/DCF ParameterValue if it has one, else its
+        DefaultValue (CiA 306: ParameterValue is the configured value; canopen's LocalNode
+        reads it the same way), else zero."""
+        var = meta.var
+        default = var.value if var.value is not None else var.default
         if default is None:
             return bytes(meta.size or 0)
         return meta.encode(default)

@@ -12,6 +12,7 @@ import pytest
 from eds_check import import_od_strictly
 from hypothesis import given
 from hypothesis import strategies as st
+from small_eds import write_eds
 
 import hil.canopen
 from hil.canopen import sdo_abort as ab
@@ -473,3 +474,33 @@ def test_accepted_write_round_trips(address: tuple[int, int], data: bytes) -> No
         assert decoded == value or (isinstance(value, float) and math.isnan(value))
     finally:
         s.set_raw(*address, before)
+
+
+# ------------------------------------------------------ ParameterValue (CiA 306)
+
+
+def test_parameter_value_without_default_value_is_the_start_value(tmp_path: Path) -> None:
+    """canopen's sample.eds 0x1018:1 has ParameterValue=1 and no DefaultValue: it reads 1."""
+    eds = write_eds(tmp_path, """\
+        [2000]
+        ParameterName=Configured over default
+        ObjectType=0x7
+        DataType=0x0006
+        AccessType=rw
+        DefaultValue=7
+        ParameterValue=0x0102
+        PDOMapping=0
+        """, identity="""\
+        ParameterName=Vendor-ID
+        ObjectType=0x7
+        DataType=0x0007
+        AccessType=ro
+        PDOMapping=0
+        ParameterValue=1
+        """)
+    store = ObjectStore(canopen.import_od(str(eds), NODE_ID))
+    assert store.sdo_read(0x1018, 1) == (1).to_bytes(4, "little")
+    assert store.get(0x2000, 0) == 0x0102  # ParameterValue wins over DefaultValue too
+    store.set(0x2000, 0, 5)
+    store.reset_to_defaults()
+    assert store.get(0x2000, 0) == 0x0102 and store.get(0x1018, 1) == 1
