@@ -198,7 +198,10 @@ class EmcyProducer:
     # -- lifecycle ------------------------------------------------------------------------
 
     def reset(self, *, clear_errors: bool) -> None:
-        """Drop queued frames and timers; ``clear_errors`` also forgets the active errors."""
+        """Drop queued frames and timers; ``clear_errors`` (power-on, reset node) also
+        forgets the active errors and empties the history: 0x1003:0 = 0 and every entry 0,
+        whatever DefaultValue the EDS gives them (a fresh device has logged no error, and a
+        count above 0 would present zeroed entries as errors)."""
         self._queue.clear()
         if self._timer is not None:
             self._timer.cancel()
@@ -206,6 +209,7 @@ class EmcyProducer:
         self._next_allowed_us = 0
         if clear_errors:
             self._active.clear()
+            self.clear_history()
         self._write_register()
         self.reload()
 

@@ -31,7 +31,9 @@ Device classes subclass it and override the hooks (all no-ops here):
 Decisions where CiA 301 leaves room (PDO-specific ones are in pdo.py):
 
 * Reset communication restores 0x1000–0x1FFF except the status objects 0x1001–0x1003:
-  errors still present stay active and in the history. Reset node and power-on clear them.
+  errors still present stay active and in the history. Reset node and power-on clear them:
+  no error is active and the history is empty (0x1003:0 = 0, entries 0), whatever
+  DefaultValue the EDS gives 0x1003:0 (CiA 301 counts only errors that occurred).
 * Saved sets (0x1010) hold the writable entries of their area; 0x1001–0x1003 and
   0x1010/0x1011 themselves are never saved. 0x1011 "load" forgets the saved set at once,
   so the next reset loads the EDS defaults (the values in use stay until then).

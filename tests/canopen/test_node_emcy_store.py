@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
+from pathlib import Path
 from typing import ClassVar
 
 import pytest
 from canopen.sdo.exceptions import SdoAbortedError
+from manual_rig import ManualNodeRig
 from node_rig import NODE_ID, ManualRig, MasterRig, wait_emcy, wait_for
+from small_eds import write_eds
 
 from hil.canopen.node import EmulatedNode
 from hil.canopen.store import ParamArea, ParameterStore
@@ -76,6 +79,60 @@ def test_history_keeps_the_newest_eight(rig: MasterRig) -> None:
         rig.call(lambda k=k: rig.node.force_emcy(0x1000 + k))
     assert rig.remote.sdo[0x1003][0].raw == 8
     assert [rig.remote.sdo[0x1003][s].raw for s in (1, 8)] == [0x1009, 0x1002]
+
+
+_HISTORY_DEFAULT_3 = """\
+    [1003]
+    ParameterName=Pre-defined error field
+    ObjectType=0x8
+    SubNumber=3
+
+    [1003sub0]
+    ParameterName=Number of errors
+    ObjectType=0x7
+    DataType=0x0005
+    AccessType=rw
+    DefaultValue=3
+    PDOMapping=0
+
+    [1003sub1]
+    ParameterName=Pre-defined error field_1
+    ObjectType=0x7
+    DataType=0x0007
+    AccessType=ro
+    DefaultValue=0x1234
+    PDOMapping=0
+
+    [1003sub2]
+    ParameterName=Pre-defined error field_2
+    ObjectType=0x7
+    DataType=0x0007
+    AccessType=ro
+    DefaultValue=0
+    PDOMapping=0
+    """
+
+
+def test_history_is_empty_after_power_on_and_reset_node_whatever_the_eds_default(
+    tmp_path: Path,
+) -> None:
+    """canopen's sample.eds gives 0x1003:0 DefaultValue=3: the count still starts at 0, and
+    reset node empties it again; reset communication keeps what was logged."""
+    eds = write_eds(tmp_path, _HISTORY_DEFAULT_3)
+    rig = ManualNodeRig(lambda hub, clock: EmulatedNode(eds, NODE_ID, hub, clock), tag="h3")
+    try:
+        rig.node.power_on()
+        assert (rig.read(0x1003, 0), rig.read(0x1003, 1)) == (0, 0)
+        rig.node.raise_error(0x8611, 0x20)
+        rig.nmt(0x82)  # reset communication: the history stays
+        assert (rig.read(0x1003, 0), rig.read(0x1003, 1)) == (1, 0x8611)
+        rig.nmt(0x81)  # reset node: empty again
+        assert (rig.read(0x1003, 0), rig.read(0x1003, 1)) == (0, 0)
+        rig.node.raise_error(0x8611, 0x20)
+        rig.node.power_cycle()
+        assert (rig.read(0x1003, 0), rig.read(0x1003, 1)) == (0, 0)
+    finally:
+        rig.close()
 
 
 def test_emcy_cob_id_rules(rig: MasterRig) -> None:
