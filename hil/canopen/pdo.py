@@ -26,12 +26,15 @@ Decisions where CiA 301 leaves a choice (documented here, tested in tests/canope
   a dummy in a TPDO, a write-only object in a TPDO, a read-only one in an RPDO) →
   0x06040041. Sub 0 = count: an entry whose length differs from the object's → 0x06040043,
   more than 64 bits in all → 0x06040042.
+* A default (EDS) or saved mapping that cannot be compiled (an entry naming an object the
+  dictionary lacks) marks the PDO invalid at reset: COB-ID bit 31 set, a warning naming
+  the mapping and the PDO. Setting it valid again before a remap → 0x06040043.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 from .sdo_abort import (
@@ -214,8 +217,11 @@ class _Pdo:
     def load(self) -> None:
         """Read parameters and mapping from the object dictionary (reset, after a write).
 
-        A mapping the EDS or a saved set gets wrong does not stop the node: the PDO is then
-        empty and ``load_problem`` says why.
+        A mapping the EDS or a saved set gets wrong (an entry naming an object the
+        dictionary lacks, say) does not stop the node: the PDO is marked invalid (COB-ID
+        bit 31 set in the dictionary, as a configuration tool would leave it) rather than
+        sent as empty frames, and ``load_problem`` says why. The master may remap it and
+        set it valid again.
         """
         store = self.store
         get = self._get
@@ -237,6 +243,17 @@ class _Pdo:
         except (SdoAbort, KeyError) as exc:
             self.layout = EMPTY_LAYOUT
             self.load_problem = f"mapping 0x{self.map_index:04X} unusable: {exc}"
+            if self.params.valid and store.has(self.comm_index, 1):
+                store.set(self.comm_index, 1, cob_raw | PDO_NOT_VALID)
+                self.params = replace(self.params, valid=False)
+                self.load_problem += (
+                    f"; {self.kind} {self.number} marked invalid"
+                    f" (0x{self.comm_index:04X}:01 bit 31 set)")
+
+    @property
+    def kind(self) -> str:
+        """"TPDO" or "RPDO", for messages."""
+        return "TPDO" if self.is_tpdo else "RPDO"
 
     def _layout_changed(self) -> None:
         """Hook for subclasses: the mapping is about to be recompiled."""
@@ -265,6 +282,8 @@ class _Pdo:
                 raise SdoAbort(VALUE_RANGE, "set bit 31 before changing a PDO's COB-ID")
             if new_valid and is_restricted_can_id(can_id):
                 raise SdoAbort(VALUE_RANGE, f"CAN-ID 0x{can_id:03X} is restricted (CiA 301)")
+            if new_valid and not valid and self.load_problem is not None:
+                raise SdoAbort(PARAMETER_INCOMPATIBLE, f"remap first: {self.load_problem}")
         elif sub == 2:
             if not (value <= SYNC_TYPE_MAX or value in EVENT_TYPES):
                 raise SdoAbort(VALUE_RANGE, f"transmission type {value} is not supported")

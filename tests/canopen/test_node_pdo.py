@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import itertools
 import struct
+import textwrap
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 from canopen.sdo.exceptions import SdoAbortedError
+from manual_rig import ManualNodeRig
 from node_rig import NODE_ID, ManualRig, MasterRig, wait_emcy, wait_for
+from small_eds import write_eds
 
 from hil.canopen.decode import decode_frame
 from hil.canopen.loop import ExpectedResponses
@@ -386,5 +390,93 @@ def test_pdo_layout_feeds_the_decoder() -> None:
             "Test read-only UNSIGNED32": 0xCAFEF00D,
             "Test UNSIGNED16": 0x1234,
         }
+    finally:
+        rig.close()
+
+
+# -- a default mapping naming objects the EDS lacks -------------------------------------
+
+
+def _pdo_sections(comm: int, mapping: int, cob: str) -> str:
+    """One PDO (comm record with COB-ID and type 1, one mapping entry 0x6040:00 16 bits,
+    an object the EDS does not define: canopen's sample.eds maps it so)."""
+    return textwrap.dedent(f"""
+        [{comm:04X}]
+        ParameterName=PDO communication parameter
+        ObjectType=0x9
+        SubNumber=3
+
+        [{comm:04X}sub0]
+        ParameterName=Highest sub-index supported
+        ObjectType=0x7
+        DataType=0x0005
+        AccessType=ro
+        DefaultValue=2
+        PDOMapping=0
+
+        [{comm:04X}sub1]
+        ParameterName=COB-ID
+        ObjectType=0x7
+        DataType=0x0007
+        AccessType=rw
+        DefaultValue={cob}
+        PDOMapping=0
+
+        [{comm:04X}sub2]
+        ParameterName=Transmission type
+        ObjectType=0x7
+        DataType=0x0005
+        AccessType=rw
+        DefaultValue=1
+        PDOMapping=0
+
+        [{mapping:04X}]
+        ParameterName=PDO mapping parameter
+        ObjectType=0x9
+        SubNumber=2
+
+        [{mapping:04X}sub0]
+        ParameterName=Number of mapped objects
+        ObjectType=0x7
+        DataType=0x0005
+        AccessType=rw
+        DefaultValue=1
+        PDOMapping=0
+
+        [{mapping:04X}sub1]
+        ParameterName=Mapping entry 1
+        ObjectType=0x7
+        DataType=0x0007
+        AccessType=rw
+        DefaultValue=0x60400010
+        PDOMapping=0
+        """)
+
+
+def test_default_mapping_of_missing_objects_marks_the_pdo_invalid(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Not 0-byte frames: COB-ID bit 31 set at load, the warning says so, and the PDO
+    stays invalid until remapped (setting it valid first is refused)."""
+    eds = write_eds(tmp_path, _pdo_sections(0x1800, 0x1A00, "$NODEID+0x180")
+                    + _pdo_sections(0x1400, 0x1600, "$NODEID+0x200"))
+    rig = ManualNodeRig(lambda hub, clock: EmulatedNode(eds, NODE_ID, hub, clock), tag="pm")
+    try:
+        with caplog.at_level("WARNING"):
+            rig.node.power_on()
+        for comm, cob, kind in ((0x1800, TPDO1, "TPDO"), (0x1400, RPDO1, "RPDO")):
+            assert rig.read(comm, 1) == INVALID | cob
+            assert any(f"{kind} 1 marked invalid (0x{comm:04X}:01 bit 31 set)" in r.message
+                       for r in caplog.records), caplog.text
+        rig.nmt(0x01)  # OPERATIONAL
+        sent = rig.sync() + rig.sync()
+        assert [m for m in sent if m.arbitration_id == TPDO1] == []
+        with pytest.raises(SdoAbort) as info:
+            rig.write(0x1800, 1, TPDO1)
+        assert info.value.code == 0x06040043
+        rig.write(0x1A00, 0, 0)  # remap to nothing mapped, then it may be valid again
+        rig.write(0x1800, 1, TPDO1)
+        frames = [m for m in rig.sync() if m.arbitration_id == TPDO1]
+        assert [bytes(m.data) for m in frames] == [b""]
     finally:
         rig.close()
