@@ -29,8 +29,9 @@ or its int is accepted):
 
 * ``set_drive_state(power_on, enabled=False, stop=k)`` with k = 1 slow-down ramp (0x6084),
   2 quick-stop ramp (0x6085), 3 current limit, 4 voltage limit (braked like 3: no DC link
-  model): the axis brakes from its present demand; at rest with |velocity| ≤ 0x606F the
-  event "stop_complete" (value k) is emitted once per stop request. k = 0 (coast), or
+  model): the axis brakes from its present demand; once the demand is at rest and
+  |velocity| has stayed ≤ 0x606F for 0x6070 ms, the event "stop_complete" (value k) is
+  emitted once per stop request. k = 0 (coast), or
   ``power_on=False``: power stage off — after the brake has closed (`brake`, 0x2F10: the
   loop holds the position until then) unless ``immediate``; the joint then sticks or
   slips on the brake (coasts while it is still closing, or with no brake fitted).
@@ -157,6 +158,8 @@ class MotionController:
         self._stop: int | None = None
         self._halt_stop: int | None = None
         self._stop_reported = False
+        self._still_since: int | None = None
+        """Since when |velocity| has stayed ≤ 0x606F, powered (µs; None: outside now)."""
         self._powered = False
         self._enabled = False
         self.controlword = 0
@@ -428,6 +431,7 @@ class MotionController:
         homing = self._modes[6]
         substep = servo.substep
         brake = self.brake
+        still_v = float(self.cfg.velocity_threshold)
         while until_us - t >= dt:
             due = brake.due_us
             if due is not None and t >= due and brake.update(t):
@@ -439,6 +443,7 @@ class MotionController:
                 self.p_demand = servo.position
                 self.v_demand = servo.velocity
                 self._kind_prev = -1
+                self._still_since = None
                 if servo.over_temperature != self._over_temp:
                     self._check_temperature(t)
                 continue
@@ -476,6 +481,11 @@ class MotionController:
             self.demand = d
             self.demand_kind = kind
             self._kind_prev = kind
+            if -still_v <= servo.velocity <= still_v:
+                if self._still_since is None:
+                    self._still_since = t
+            else:
+                self._still_since = None
             if supervise and (pos > hi_m or pos < lo_m) != limits.outside and (
                     limits.check_actual(pos, fe_margin)):
                 self.emit(POSITION_LIMIT, t, servo.position_actual)
@@ -523,9 +533,14 @@ class MotionController:
             self._role = _NONE
             self._apply_mode(self.mode)
             self._gen.enter(t, self.p_demand, 0.0, False)
-        elif role == _STOP and still and not self._stop_reported:
-            self._stop_reported = True
-            self.emit(STOP_COMPLETE, t, self._stop or 0)
+        elif role == _STOP and not self._stop_reported:
+            # complete only once |v| ≤ 0x606F has held for 0x6070 ms (and the demand is
+            # at rest): a joint still swinging (pushed by the others) may cross the
+            # threshold at one sample and be back above it at the next
+            since = self._still_since
+            if since is not None and t - since >= self.cfg.velocity_threshold_time * 1000:
+                self._stop_reported = True
+                self.emit(STOP_COMPLETE, t, self._stop or 0)
 
     # ---- overrides and modes ---------------------------------------------------------------
 

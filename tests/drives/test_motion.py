@@ -269,12 +269,45 @@ def test_stop_ramps_end_in_stop_complete(stop: int, decel_field: str) -> None:
     run(m, 4_000_000, lambda ax: STOP_COMPLETE in names(ax))
     (done,) = [e for e in m.events if e.name == STOP_COMPLETE]
     assert done.value == stop
-    assert 1_500_000 + v / decel * 1e6 <= done.t_us <= 1_500_000 + v / decel * 1e6 + 3 * DT
+    # not before the ramp ends; at most 3 sub-steps later for the servo to get inside
+    # 0x606F (grid, lag), + 0x6070 for it to stay there
+    ramp_end = 1_500_000 + v / decel * 1e6
+    window_us = m.cfg.velocity_threshold_time * 1000
+    assert ramp_end <= done.t_us <= ramp_end + 3 * DT + window_us
     assert m.p_demand == pytest.approx(p0 + v * v / (2 * decel), abs=1e-6)
     assert m.standstill
     m.set_drive_state(True, False, None)  # quick stop active (5-8): hold
     run(m, m.t_us + 200_000)
     assert m.p_demand == pytest.approx(p0 + v * v / (2 * decel), abs=1e-6)
+
+
+def test_stop_completes_only_after_the_velocity_stayed_inside_0x606F_for_0x6070() -> None:
+    """A joint still swinging when its quick-stop ramp ends (pushed by the other joints: here
+    a 25 Hz, 3 kN·m load torque, which swings it about ±7,600 counts/s, past 0x606F = 4,096
+    both ways) crosses the threshold at some samples: the stop completes only once |v| has
+    stayed ≤ 0x606F for 0x6070 ms, so not before the push ends, and every sample of the
+    last 0x6070 ms before completion is inside."""
+    m = drive(1)
+    new_setpoint(m, 3_000_000)
+    run(m, 1_500_000)
+    m.set_drive_state(True, False, 2)
+    push_end_us, t0 = 3_000_000, m.t_us
+    samples: list[tuple[int, float]] = []
+
+    def push(ax: MotionController) -> bool:
+        samples.append((ax.t_us, ax.servo.velocity))
+        on = ax.t_us < push_end_us
+        ax.servo.set_load_torque(3000.0 * math.sin(math.tau * (ax.t_us - t0) / 40_000)
+                                 if on else 0.0)
+        return STOP_COMPLETE in names(ax)
+
+    run(m, 4_000_000, push)
+    (done,) = [e for e in m.events if e.name == STOP_COMPLETE]
+    threshold, window_us = m.cfg.velocity_threshold, m.cfg.velocity_threshold_time * 1000
+    swinging = [v for t, v in samples if 1_700_000 <= t < push_end_us]
+    assert done.t_us >= push_end_us
+    assert max(swinging) > threshold and min(swinging) < -threshold  # the case is there
+    assert all(abs(v) <= threshold for t, v in samples if t >= done.t_us - window_us)
 
 
 def test_current_limit_stop_brakes_hardest() -> None:
