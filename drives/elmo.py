@@ -125,6 +125,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Final
 from hil.canopen.emcy import ErrorRegister
 from hil.canopen.nmt import NmtState, ResetKind
 from hil.canopen.node import EmulatedNode
+from hil.canopen.od import start_value
 from hil.canopen.sdo_abort import VALUE_RANGE, SdoAbort
 
 from .cia402 import OPTION_INDEX, OptionCodes, PowerStateMachine, State
@@ -309,7 +310,7 @@ def default_joint_inertia(eds: Path = EDS_PATH) -> float:
         if index in od:
             obj = od[index]
             var = obj if sub == 0 and not hasattr(obj, "subindices") else obj[sub]
-            values[(index, sub)] = int(var.default)
+            values[(index, sub)] = int(start_value(var))
     return servo_parameters(values).joint_inertia
 
 
@@ -697,7 +698,7 @@ class ElmoDrive(EmulatedNode):
             params = servo_parameters(values)
         except ValueError as exc:
             log.warning("%s: motor objects unusable (%s): EDS defaults", self.name, exc)
-            defaults = {k: self.od.entry(*k).default for k in values}
+            defaults = {k: start_value(self.od.entry(*k)) for k in values}
             params = ServoParameters.from_objects(defaults)
         self.od.set(0x6092, 1, round(params.factor_group().increments_per_joint_rev))
         self.od.set(0x6092, 2, 1)

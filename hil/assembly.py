@@ -37,6 +37,7 @@ from hil.canopen.clock import Timer
 from hil.canopen.hub import FrameHub
 from hil.canopen.loop import EmulationLoop, ExpectedResponses, LockstepResult
 from hil.canopen.node import EmulatedNode
+from hil.canopen.od import set_start_value
 from hil.canopen.store import ParameterStore
 from hil.devices import DEVICE_KINDS
 from hil.topology import NodeSpec, Topology, load_topology
@@ -260,7 +261,7 @@ def _build_node(
     if spec.heartbeat_ms is not None:
         if HEARTBEAT_INDEX not in od:
             raise ValueError(f"node {spec.name!r}: heartbeat_ms, but {eds} has no 0x1017")
-        od[HEARTBEAT_INDEX].default = spec.heartbeat_ms
+        set_start_value(od[HEARTBEAT_INDEX], spec.heartbeat_ms)
     return kind.build_node(
         od, spec.node_id, hubs[spec.bus], loop.clock, store=store, name=spec.name,
         options=topology.resolved_options(spec), hubs=hubs, bus_configs=configs,

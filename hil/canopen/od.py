@@ -65,6 +65,8 @@ __all__ = [
     "ObjectStore",
     "SdoAbort",
     "Snapshot",
+    "set_start_value",
+    "start_value",
 ]
 
 #: An object dictionary address: (index, sub-index).
@@ -80,6 +82,20 @@ VARIABLE_LENGTH_TYPES: Final = frozenset(
 )
 _DUMMY_INDICES: Final = range(0x0001, 0x0008)
 _U32 = struct.Struct("<L")
+
+
+def start_value(var: ODVariable) -> Any:
+    """The value an entry starts with: its ParameterValue where the EDS/DCF gives one (CiA
+    306: the configured value; canopen's LocalNode reads it so), else its DefaultValue
+    (None if neither)."""
+    return var.value if var.value is not None else var.default
+
+
+def set_start_value(var: ODVariable, value: Any) -> None:
+    """Override what an entry starts with (a command-line or topology setting), over both
+    the DefaultValue and any ParameterValue the EDS gives."""
+    var.default = value
+    var.value = value
 
 
 class _Meta:
@@ -402,8 +418,7 @@ class ObjectStore:
         """The value an entry starts with: the EDS/DCF ParameterValue if it has one, else its
         DefaultValue (CiA 306: ParameterValue is the configured value; canopen's LocalNode
         reads it the same way), else zero."""
-        var = meta.var
-        default = var.value if var.value is not None else var.default
+        default = start_value(meta.var)
         if default is None:
             return bytes(meta.size or 0)
         return meta.encode(default)

@@ -39,6 +39,7 @@ from hil.canopen.busconfig import (
 from hil.canopen.decode import FrameDecoder, format_frame
 from hil.canopen.loop import EmulationLoop
 from hil.canopen.node import EmulatedNode
+from hil.canopen.od import set_start_value
 from hil.commands.terminal import handle_sigterm
 from hil.devices import DEVICE_KINDS, UnknownDeviceKindError, device_kind
 
@@ -177,7 +178,7 @@ def _prepare(
     if args.heartbeat is not None:
         if HEARTBEAT_INDEX not in od:
             raise UsageError(f"--heartbeat: {what} has no object 0x1017 (producer heartbeat)")
-        od[HEARTBEAT_INDEX].default = args.heartbeat
+        set_start_value(od[HEARTBEAT_INDEX], args.heartbeat)
     return node_cls, builder, od, eds
 
 

@@ -39,6 +39,7 @@ import canopen
 
 from hil.canopen.busload import BusLoad, BusLoadMeter
 from hil.canopen.decode import DecodedFrame, FrameDecoder, MappedField, unpack_pdo
+from hil.canopen.od import start_value
 from hil.canopen.pdo import (
     PDO_NOT_VALID,
     RPDO_COMM_BASE,
@@ -216,7 +217,7 @@ def _load_profile(eds: str, node_id: int, kind: str | None) -> DeviceProfile:
             if var.data_type is not None:
                 types[key] = int(var.data_type)
             names[key] = str(var.qualname)
-            default = var.default
+            default = start_value(var)
             if default is None:
                 continue
             if _is_pdo_parameter(key[0]) and isinstance(default, int):

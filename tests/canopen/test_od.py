@@ -16,7 +16,7 @@ from small_eds import write_eds
 
 import hil.canopen
 from hil.canopen import sdo_abort as ab
-from hil.canopen.od import ObjectStore, SdoAbort
+from hil.canopen.od import ObjectStore, SdoAbort, set_start_value, start_value
 
 EDS = Path(hil.canopen.__file__).parent / "data" / "generic_301.eds"
 NODE_ID = 5
@@ -504,3 +504,23 @@ def test_parameter_value_without_default_value_is_the_start_value(tmp_path: Path
     store.set(0x2000, 0, 5)
     store.reset_to_defaults()
     assert store.get(0x2000, 0) == 0x0102 and store.get(0x1018, 1) == 1
+
+
+def test_a_start_value_override_beats_the_eds_parameter_value(tmp_path: Path) -> None:
+    """A topology's heartbeat_ms (or `hil device --heartbeat`) sets 0x1017's start value:
+    it must win over a ParameterValue in the EDS (canopen's sample.eds has one on 0x1017),
+    which itself wins over DefaultValue."""
+    eds = write_eds(tmp_path, """\
+        [1017]
+        ParameterName=Producer heartbeat time
+        ObjectType=0x7
+        DataType=0x0006
+        AccessType=rw
+        DefaultValue=0x0000
+        PDOMapping=0
+        ParameterValue=0x0000
+        """)
+    od = canopen.import_od(str(eds), NODE_ID)
+    set_start_value(od[0x1017], 250)
+    assert start_value(od[0x1017]) == 250
+    assert ObjectStore(od).get(0x1017, 0) == 250
