@@ -37,10 +37,10 @@ from pathlib import Path
 from typing import Any
 
 import can
-import canopen
 from canopen.objectdictionary import datatypes
 
 from hil.canopen.decode import decode_frame, emcy_code_name
+from hil.canopen.eds import load_od
 from hil.canopen.loop import EmulationLoop
 from hil.canopen.nmt import NmtState, ResetKind
 from hil.canopen.node import EmulatedNode
@@ -198,7 +198,7 @@ class Invariants:
 def campaign(frames: int, seed: int, switch_every: int) -> dict[str, Any]:
     """Run the campaign; every count the table shows."""
     rng = random.Random(seed)
-    od = canopen.import_od(str(EDS), NODE_ID)
+    od = load_od(EDS, NODE_ID)
     records = _Records()
     core_log = logging.getLogger("hil")
     core_log.addHandler(records)

@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import can
-import canopen
 
 from hil.canopen.bridge import LoopbackBridge
 from hil.canopen.busconfig import BusConfig, open_bus, unique_virtual_channel
 from hil.canopen.clock import Timer
+from hil.canopen.eds import load_od
 from hil.canopen.hub import FrameHub
 from hil.canopen.loop import EmulationLoop, ExpectedResponses, LockstepResult
 from hil.canopen.node import EmulatedNode
@@ -257,7 +257,7 @@ def _build_node(
 ) -> EmulatedNode:
     kind = DEVICE_KINDS[spec.kind]
     eds = spec.eds if spec.eds is not None else kind.default_eds()
-    od = canopen.import_od(str(eds), spec.node_id)
+    od = load_od(eds, spec.node_id)
     if spec.heartbeat_ms is not None:
         if HEARTBEAT_INDEX not in od:
             raise ValueError(f"node {spec.name!r}: heartbeat_ms, but {eds} has no 0x1017")

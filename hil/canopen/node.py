@@ -5,7 +5,7 @@ SYNC producer, TPDO/RPDO engines, SDO server, parameter store) to one object dic
 (``ObjectStore``) and one hub, and enforces the CiA 301 rules that need all of them at
 once: what each NMT state allows, what an SDO write may change and what it changes live,
 what a reset brings back. canopen's ``LocalNode`` is not used (see docs/design): only its
-EDS parser builds the dictionary.
+EDS parser builds the dictionary (through hil/canopen/eds.py, which repairs what it misses).
 
 Passive (Lely-style): everything runs from hub handlers and bench-clock timers in the
 loop thread; nothing reads the wall clock.
@@ -57,9 +57,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import can
-import canopen
 from canopen.objectdictionary import ObjectDictionary
 
+from .eds import load_od
 from .emcy import ActiveError, EmcyProducer, ErrorRegister
 from .heartbeat import (
     CONSUMER_INDEX,
@@ -160,7 +160,7 @@ class EmulatedNode:
     ) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node id must be 1..127, not {node_id}")
-        od = eds if isinstance(eds, ObjectDictionary) else canopen.import_od(str(eds), node_id)
+        od = eds if isinstance(eds, ObjectDictionary) else load_od(eds, node_id)
         self.node_id = node_id
         self.hub = hub
         self.clock = clock

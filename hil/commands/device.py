@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import IO, Any, TextIO
 
 import can
-import canopen
 from canopen.objectdictionary import ObjectDictionary
 
 from hil.canopen.busconfig import (
@@ -37,6 +36,7 @@ from hil.canopen.busconfig import (
     open_bus,
 )
 from hil.canopen.decode import FrameDecoder, format_frame
+from hil.canopen.eds import load_od
 from hil.canopen.loop import EmulationLoop
 from hil.canopen.node import EmulatedNode
 from hil.canopen.od import set_start_value
@@ -165,7 +165,7 @@ def _prepare(
         raise UsageError(f"device kind {args.kind!r}: cannot load {kind.target}: {exc}") from None
     with _held_warnings("canopen") as warnings:
         try:
-            od = canopen.import_od(str(eds), args.node_id)
+            od = load_od(eds, args.node_id)
         except Exception as exc:  # configparser, decoding, value errors: all "not an EDS"
             raise UsageError(f"{what}: not a readable CiA 306 EDS file: {_one_line(exc)}") from None
     missing = [f"0x{i:04X} ({name})" for i, name in MANDATORY_OBJECTS.items() if i not in od]

@@ -35,10 +35,10 @@ from pathlib import Path
 from typing import Any
 
 import can
-import canopen
 
 from hil.canopen.busload import BusLoad, BusLoadMeter
 from hil.canopen.decode import DecodedFrame, FrameDecoder, MappedField, unpack_pdo
+from hil.canopen.eds import load_od
 from hil.canopen.od import start_value
 from hil.canopen.pdo import (
     PDO_NOT_VALID,
@@ -205,7 +205,7 @@ def _is_pdo_parameter(index: int) -> bool:
 
 @functools.lru_cache(maxsize=128)
 def _load_profile(eds: str, node_id: int, kind: str | None) -> DeviceProfile:
-    od = canopen.import_od(eds, node_id)
+    od = load_od(eds, node_id)
     pdo: dict[tuple[int, int], int] = {}
     types: dict[tuple[int, int], int] = {}
     names: dict[tuple[int, int], str] = {}
