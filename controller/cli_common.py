@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -14,6 +15,27 @@ EXIT_BAD_INPUT = 2
 
 class UsageError(Exception):
     """Bad input found after argument parsing: printed as `sra-controller: error: …`, exit 2."""
+
+
+class _FloatLiteral:
+    """Matches what `float()` reads. argparse takes an argument starting with "-" for an
+    option unless it matches its negative-number pattern, which misses -1e-3, -5., -1_0
+    and -inf: then `fk … -1e-3` failed with "arguments are required", and fk's own output
+    (repr of a float) could not be fed to ik."""
+
+    @staticmethod
+    def match(text: str) -> bool:
+        try:
+            float(text)
+        except ValueError:
+            return False
+        return True
+
+
+def accept_negative_numbers(parser: argparse.ArgumentParser) -> None:
+    """Make ``parser`` read every float form as a number, never as an option (none of its
+    options may look like a number)."""
+    parser._negative_number_matcher = _FloatLiteral()  # type: ignore[assignment]
 
 
 def require_finite(values: list[float], what: str) -> list[float]:

@@ -16,6 +16,7 @@ from controller.cli_common import (
     EXIT_NO_ANSWER,
     EXIT_OK,
     UsageError,
+    accept_negative_numbers,
     print_json,
     require_finite,
 )
@@ -28,6 +29,7 @@ if TYPE_CHECKING:  # the IK pulls in numba: only `ik` needs it (check-config mus
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     fk = subparsers.add_parser("fk", help="forward kinematics: 7 joint angles in, tool pose out")
+    accept_negative_numbers(fk)
     fk.add_argument("joints", nargs=7, type=float, metavar="Q", help="joint angles θ1…θ7")
     _common_options(fk)
     fk.set_defaults(func=run_fk)
@@ -35,6 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ik = subparsers.add_parser(
         "ik", help="inverse kinematics (locked θ2): tool pose in, all branches out"
     )
+    accept_negative_numbers(ik)
     ik.add_argument(
         "pose",
         nargs="*",

@@ -110,3 +110,48 @@ def test_degrees_and_radians_agree(capsys: pytest.CaptureFixture[str]) -> None:
     _, out_rad, _ = run(capsys, "fk", "--json", *(repr(math.radians(v)) for v in SEED_DEG))
     np.testing.assert_allclose(json.loads(out_deg)["pose"]["matrix"],
                                json.loads(out_rad)["pose"]["matrix"], atol=1e-12)
+
+
+# ---- numbers in every float form (negative ones are not options) ---------------------------
+
+
+@pytest.mark.parametrize("text", ["-1e-3", "-1E+2", "-2.5e0", "-5.", "-.5", "-1_0.5", "-0"])
+def test_fk_reads_every_negative_float_form_as_a_number(
+    capsys: pytest.CaptureFixture[str], text: str
+) -> None:
+    code, out, err = run(capsys, "fk", "--json", "0.1", "0.2", "-0.3", "1", "-0.5", "0.2", text)
+    assert (code, err) == (0, "")
+    assert json.loads(out)["joints_rad"][6] == float(text)
+
+
+def test_a_negative_infinity_is_a_number_refused_as_not_finite(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    code, _, err = run(capsys, "fk", "0", "0", "0", "0", "0", "0", "-inf")
+    assert code == 2 and "joints[6]: expected a finite number" in err
+
+
+@pytest.mark.parametrize("deg", [False, True])
+def test_fk_output_fed_to_ik_gives_the_joints_back(
+    capsys: pytest.CaptureFixture[str], deg: bool
+) -> None:
+    """fk's JSON numbers, written as Python writes them (repr: -1e-05, 6.1e-17 …), go
+    straight into ik --matrix and --seed; the selected branch is the joints fk was given."""
+    unit = ["--deg"] if deg else []
+    q = ["0.17", "0.35", "-0.52", "1.05", "-0.52", "0.35", "-1e-05"]
+    code, out, _ = run(capsys, "fk", "--json", *unit, *q)
+    assert code == 0
+    document = json.loads(out)
+    matrix = [repr(v) for row in document["pose"]["matrix"] for v in row]
+    joints = [repr(v) for v in document["joints_deg" if deg else "joints_rad"]]
+    assert any(s.startswith("-") and "e" in s for s in matrix + joints)  # the case is there
+    code, out, err = run(capsys, "ik", "--json", *unit, "--matrix", *matrix, "--seed", *joints)
+    assert (code, err) == (0, "")
+    selected = json.loads(out)["selected"]
+    assert selected["reason"] == "ok"
+    assert selected["joints_deg" if deg else "joints_rad"] == pytest.approx(
+        [float(v) for v in joints], abs=1e-9)
+    pose = document["pose"]  # and the X Y Z ROLL PITCH YAW form of the same pose
+    xyz_rpy = [repr(v) for v in (*pose["position_m"], *pose["rpy_deg" if deg else "rpy_rad"])]
+    code, out, _ = run(capsys, "ik", "--json", *unit, *xyz_rpy, "--seed", *joints)
+    assert code == 0 and json.loads(out)["selected"]["reason"] == "ok"
