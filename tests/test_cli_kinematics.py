@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,3 +157,38 @@ def test_fk_output_fed_to_ik_gives_the_joints_back(
     xyz_rpy = [repr(v) for v in (*pose["position_m"], *pose["rpy_deg" if deg else "rpy_rad"])]
     code, out, _ = run(capsys, "ik", "--json", *unit, *xyz_rpy, "--seed", *joints)
     assert code == 0 and json.loads(out)["selected"]["reason"] == "ok"
+
+
+# ---- the reasons docs/cli.md lists are the ones the command prints --------------------------
+
+_CLI_DOC = Path(__file__).resolve().parents[1] / "docs" / "cli.md"
+
+
+def _documented_reasons(field: str) -> set[str]:
+    """The backquoted names in docs/cli.md's reason-table row for ``field``."""
+    rows = [line for line in _CLI_DOC.read_text().splitlines()
+            if line.startswith(f"| `{field}` |")]
+    assert len(rows) == 1, f"docs/cli.md has no single reason row for {field}"
+    return set(re.findall(r"`([a-z_]+)`", rows[0].split("|")[2]))
+
+
+def test_docs_list_every_reason_the_ik_command_can_print() -> None:
+    from controller.kinematics.ik import IKReason, SelectionReason
+
+    assert _documented_reasons("branches[].reason") == {r.name.lower() for r in IKReason}
+    assert _documented_reasons("selected.reason") == {r.name.lower() for r in SelectionReason}
+
+
+def test_an_unreachable_seeded_ik_prints_a_documented_reason(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    code, out, _ = run(capsys, "ik", "--json", "100", "0", "0", "0", "0", "0",
+                       "--seed", *map(str, np.radians(SEED_DEG)))
+    assert code == 1
+    document = json.loads(out)
+    assert document["selected"]["reason"] in _documented_reasons("selected.reason")
+    assert document["selected"]["reason"] == "no_solution_out_of_reach"
+    assert {b["reason"] for b in document["branches"]} <= _documented_reasons("branches[].reason")
+    code, out, _ = run(capsys, "ik", "100", "0", "0", "0", "0", "0",
+                       "--seed", *map(str, np.radians(SEED_DEG)))
+    assert "no branch selected: no_solution_out_of_reach" in out
