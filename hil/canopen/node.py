@@ -5,7 +5,7 @@ SYNC producer, TPDO/RPDO engines, SDO server, parameter store) to one object dic
 (``ObjectStore``) and one hub, and enforces the CiA 301 rules that need all of them at
 once: what each NMT state allows, what an SDO write may change and what it changes live,
 what a reset brings back. canopen's ``LocalNode`` is not used (see docs/design): only its
-EDS parser builds the dictionary.
+EDS parser builds the dictionary (through hil/canopen/eds.py, which repairs what it misses).
 
 Passive (Lely-style): everything runs from hub handlers and bench-clock timers in the
 loop thread; nothing reads the wall clock.
@@ -31,7 +31,9 @@ Device classes subclass it and override the hooks (all no-ops here):
 Decisions where CiA 301 leaves room (PDO-specific ones are in pdo.py):
 
 * Reset communication restores 0x1000–0x1FFF except the status objects 0x1001–0x1003:
-  errors still present stay active and in the history. Reset node and power-on clear them.
+  errors still present stay active and in the history. Reset node and power-on clear them:
+  no error is active and the history is empty (0x1003:0 = 0, entries 0), whatever
+  DefaultValue the EDS gives 0x1003:0 (CiA 301 counts only errors that occurred).
 * Saved sets (0x1010) hold the writable entries of their area; 0x1001–0x1003 and
   0x1010/0x1011 themselves are never saved. 0x1011 "load" forgets the saved set at once,
   so the next reset loads the EDS defaults (the values in use stay until then).
@@ -55,9 +57,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import can
-import canopen
 from canopen.objectdictionary import ObjectDictionary
 
+from .eds import load_od
 from .emcy import ActiveError, EmcyProducer, ErrorRegister
 from .heartbeat import (
     CONSUMER_INDEX,
@@ -158,7 +160,7 @@ class EmulatedNode:
     ) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node id must be 1..127, not {node_id}")
-        od = eds if isinstance(eds, ObjectDictionary) else canopen.import_od(str(eds), node_id)
+        od = eds if isinstance(eds, ObjectDictionary) else load_od(eds, node_id)
         self.node_id = node_id
         self.hub = hub
         self.clock = clock

@@ -25,6 +25,9 @@ length from 0 to `max_length(index, sub)` bytes (default `DEFAULT_MAX_VAR_LENGTH
 overrides in the constructor); longer writes abort with 0x06070012. Fixed-size types need
 exactly their size (0x06070010).
 
+An entry starts with (and resets to) its ParameterValue where the EDS/DCF gives one, else
+its DefaultValue, else zero: "defaults" below means that value.
+
 Dummy entries 0x0002–0x0007 (declared by the EDS's [DummyUsage]) are kept so RPDO mappings
 may reference them: they are PDO-mappable, an SDO read gives the type's length in bits as
 UNSIGNED32 and an SDO write is refused as read-only.
@@ -62,6 +65,8 @@ __all__ = [
     "ObjectStore",
     "SdoAbort",
     "Snapshot",
+    "set_start_value",
+    "start_value",
 ]
 
 #: An object dictionary address: (index, sub-index).
@@ -77,6 +82,20 @@ VARIABLE_LENGTH_TYPES: Final = frozenset(
 )
 _DUMMY_INDICES: Final = range(0x0001, 0x0008)
 _U32 = struct.Struct("<L")
+
+
+def start_value(var: ODVariable) -> Any:
+    """The value an entry starts with: its ParameterValue where the EDS/DCF gives one (CiA
+    306: the configured value; canopen's LocalNode reads it so), else its DefaultValue
+    (None if neither)."""
+    return var.value if var.value is not None else var.default
+
+
+def set_start_value(var: ODVariable, value: Any) -> None:
+    """Override what an entry starts with (a command-line or topology setting), over both
+    the DefaultValue and any ParameterValue the EDS gives."""
+    var.default = value
+    var.value = value
 
 
 class _Meta:
@@ -396,7 +415,10 @@ class ObjectStore:
 
     @staticmethod
     def _default_bytes(meta: _Meta) -> bytes:
-        default = meta.var.default
+        """The value an entry starts with: the EDS/DCF ParameterValue if it has one, else its
+        DefaultValue (CiA 306: ParameterValue is the configured value; canopen's LocalNode
+        reads it the same way), else zero."""
+        default = start_value(meta.var)
         if default is None:
             return bytes(meta.size or 0)
         return meta.encode(default)
