@@ -38,7 +38,9 @@ Boot sequence (per drive-bus boot: the Maestro's power-on or NMT reset node):
 3. worker, per drive: 0x1017 heartbeat producer, 0x1016:1 consumer watching the Maestro,
    0x6060 mode, 0x60C0 IP sub-mode, 0x60C2 IP period = the SYNC period, then the PDO maps
    of :data:`DRIVE_RPDOS` / :data:`DRIVE_TPDOS` (read, changed, saved: the CiA 301 remap
-   procedure as canopen performs it). An SDO abort or time-out fails that drive only;
+   procedure as canopen performs it). An SDO abort or time-out fails that drive only; the
+   time-out is bench time after the drive got the request (drives/maestro_sdo_watch.py),
+   so a stall of the emulation loop is never reported as a drive that did not answer;
 4. loop thread: NMT start of every configured drive, heartbeat watch of each one
    (0x2002:5, armed at once: the configuration counts as its first sign of life).
 
@@ -77,6 +79,8 @@ import canopen
 from canopen.objectdictionary import ObjectDictionary
 
 from hil.canopen.heartbeat import HEARTBEAT_BASE, HeartbeatConsumer, HeartbeatProducer
+
+from .maestro_sdo_watch import SdoWatch, wait_in_bench_time
 
 if TYPE_CHECKING:
     from hil.canopen.clock import BenchClock
@@ -172,7 +176,9 @@ class BootPlan:
     drive_watch_ms: int = 300  # the drives' consumer time for the Maestro's heartbeat
     ip_period: tuple[int, int] | None = None  # 0x60C2 (value, index), None: leave it
     bootup_timeout_s: float = 2.0
-    sdo_timeout_s: float = 0.5
+    sdo_timeout_s: float = 0.5  # bench time after the drive got the request
+    #: Wall-clock backstop of one SDO answer (a loop that no longer runs, a lockstep boot).
+    sdo_wall_cap_s: float = 10.0
     #: Extra SDO downloads after the configuration: (node id, index, sub, value).
     writes: tuple[tuple[int, int, int, int], ...] = ()
     configure: bool = True  # False: only the extra writes (a forwarding task)
@@ -302,6 +308,7 @@ class DriveBusMaster:
         self._last_thread: threading.Thread | None = None
         self._queue: list[tuple[BootPlan, dict[int, threading.Event]]] = []
         self._task_nodes: tuple[int, ...] = ()
+        self._sdo_watch: SdoWatch | None = None
         self._plan = BootPlan(())
         self._watch_ms = 0
         self._producer = HeartbeatProducer(clock, self._beat)
@@ -363,6 +370,7 @@ class DriveBusMaster:
         self._worker = None  # a cancelled worker ends by itself; its results are dropped
         self._queue.clear()
         self._task_nodes = ()
+        self._close_sdo_watch()
         self._bootups = {}
         self._producer.stop()
         self._consumer.stop()
@@ -514,8 +522,11 @@ class DriveBusMaster:
         cancel = threading.Event()
         reports = _Reports(self._task_link, self._task_configured, self._note,
                            self._task_done)
-        task = _Worker(plan, events, cancel, functools.partial(self._post, gen), reports,
-                       self._open_bus, self._drive_eds, self.name)
+        self._sdo_watch = SdoWatch(self.hub, self.clock, plan.sdo_timeout_s, self.sender)
+        expired = self._sdo_watch.watch(
+            [d.node_id for d in plan.drives] + [w[0] for w in plan.writes])
+        task = _Worker(plan, events, expired, cancel, functools.partial(self._post, gen),
+                       reports, self._open_bus, self._drive_eds, self.name)
         worker = threading.Thread(target=task.run, name=f"{self.name}-boot", daemon=True)
         self._cancel, self._worker = cancel, worker
         self._last_thread = worker
@@ -551,6 +562,7 @@ class DriveBusMaster:
     def _task_done(self) -> None:
         self._worker = None
         self._cancel = None
+        self._close_sdo_watch()
         for node_id in self._task_nodes:  # from now on their boot-up is news (a reset)
             self._bootups.pop(node_id, None)
         self._task_nodes = ()
@@ -560,6 +572,11 @@ class DriveBusMaster:
             self._run_task(*self._queue.pop(0))
 
     # ================================================================== helpers
+
+    def _close_sdo_watch(self) -> None:
+        if self._sdo_watch is not None:
+            self._sdo_watch.close()
+            self._sdo_watch = None
 
     def _set_link(self, axis: int, link: AxisLink, detail: bytes = b"") -> None:
         if self.links[axis - 1] is link:
@@ -614,6 +631,7 @@ class _Worker:
         self,
         plan: BootPlan,
         bootups: dict[int, threading.Event],
+        expired: dict[int, threading.Event],
         cancel: threading.Event,
         post: Callable[..., None],
         reports: _Reports,
@@ -623,6 +641,7 @@ class _Worker:
     ) -> None:
         self.plan = plan
         self.bootups = bootups
+        self.expired = expired
         self.cancel = cancel
         self.post = post
         self.reports = reports
@@ -687,7 +706,7 @@ class _Worker:
     def _node(self, network: canopen.Network, node_id: int) -> canopen.RemoteNode:
         node = canopen.RemoteNode(node_id, _drive_od(self.drive_eds, node_id))
         network.add_node(node)
-        node.sdo.RESPONSE_TIMEOUT = self.plan.sdo_timeout_s
+        wait_in_bench_time(node, self.expired[node_id], self.cancel, self.plan.sdo_wall_cap_s)
         return node
 
     def _configure(self, network: canopen.Network, drive: DriveConfig) -> _Layout:
