@@ -396,6 +396,8 @@ class BenchSession:
             self._say(f"hil bench: stopped ({reason})")
         for error in result.errors:
             self._say(f"hil bench: error: {error}")
+        if result.emulator_lateness is not None and result.emulator_lateness.affected:
+            self._say(f"hil bench: {result.emulator_lateness.warning()}")
         for name, path in result.bus_logs.items():
             size = path.stat().st_size if path.exists() else 0
             self._say(f"bus log {name}: {path} ({size} bytes)")

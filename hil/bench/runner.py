@@ -45,6 +45,7 @@ from hil.bench.placement import CpuPlacement
 from hil.canopen.busconfig import BusConfig
 from hil.canopen.faults import FaultInjector, FaultRule
 from hil.canopen.hub import Direction
+from hil.canopen.lateness import LatenessSummary
 from hil.canopen.loop import ExpectedResponses
 from hil.plant.arm import ArmPlant
 from hil.plant.arm_data import load_dh_table
@@ -129,6 +130,7 @@ class BenchResult:
     control_wall_s: float = 0.0
     bench_s: float = 0.0
     lockstep_timeouts: int = 0
+    emulator_lateness: LatenessSummary | None = None  # real time only (issue 19)
     errors: list[str] = field(default_factory=list)
     interrupted: bool = False
 
@@ -658,6 +660,8 @@ class Bench:
                 self.arm.close()
             except Exception as exc:
                 self.result.errors.append(f"closing the arm: {exc}")
+            if self.settings.mode == "realtime" and self.arm.loop.lateness is not None:
+                self.result.emulator_lateness = self.arm.loop.lateness.summary()
         for log in self._logs:
             try:
                 log.close()

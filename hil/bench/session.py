@@ -201,6 +201,8 @@ def run_scenario(
             bench_s=bench_s,
             realtime_factor=(bench_s / control_wall) if bench_s and control_wall else None,
             lockstep_timeouts=result.lockstep_timeouts if result is not None else 0,
+            emulator_lateness=(result.emulator_lateness.as_dict() if result is not None
+                               and result.emulator_lateness is not None else None),
         )
         from hil.scenario.record import now_iso
 

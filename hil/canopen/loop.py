@@ -35,6 +35,7 @@ import can
 from .busconfig import close_bus
 from .clock import BenchClock, Timer
 from .hub import SYNC_COB_ID, Direction, FrameHub
+from .lateness import LatenessMeter
 
 __all__ = [
     "EmulationLoop",
@@ -47,6 +48,13 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: Real time: a due timer later than this (µs) is a stall of the emulator: bench time is
+#: held instead of caught up (start_realtime). 10 ms = 1/5 of the 50 ms SYNC period: a
+#: SYNC caught up that late still leaves the controller ≥ 40 ms for its set-points (its
+#: cycle needs a few ms, SPEC.md), and the shortest device time-out on the emulator's own
+#: frames (heartbeat consumers, ≥ 100 ms) is ten times longer. Below it, lateness is
+#: jitter: measured and caught up as before.
+HOLD_AFTER_US = 10_000
 LOCKSTEP_POLL_S = 0.003  # s of polling before the lockstep sleeps on its inbox (running ahead)
 
 T = TypeVar("T")
@@ -205,6 +213,8 @@ class EmulationLoop:
         self._owned_buses: list[can.BusABC] = []
         self.errors: list[LoopError] = []
         self.lockstep_timeouts = 0
+        #: The emulator's own lateness in the last real-time run (None before one).
+        self.lateness: LatenessMeter | None = None
         self._state_lock = threading.RLock()
         self._owner: int | None = None  # thread ident of whoever acts as the loop right now
         self._thread: threading.Thread | None = None
@@ -413,20 +423,32 @@ class EmulationLoop:
         spin_us: int = 0,
         idle_wait_s: float = 0.5,
         rt_priority: int | None = None,
+        hold_after_us: int = HOLD_AFTER_US,
     ) -> None:
         """Start the loop thread in real-time mode (bench time follows the wall clock).
 
         Bench time is ``now + Δwall`` (quantised to ``tick_us``) from the moment of the
-        start. The thread blocks on its inbox until the next due timer (woken early by
-        frames and calls). ``spin_us`` > 0 makes it yield-spin (``time.sleep(0)``) for the
-        last ``spin_us`` before a due time; measured (bench/timebase.py) it does not help on
-        Linux and hurts on a loaded machine, hence off. ``rt_priority`` (Linux, needs
-        CAP_SYS_NICE) puts the loop thread under SCHED_FIFO at that priority: on a machine
-        whose CPUs are busy with other work it is what keeps p99 period error well under
-        1 ms; without the permission a warning is logged and the loop runs normally.
+        start, less the time it was held (below). The thread blocks on its inbox until the
+        next due timer (woken early by frames and calls). ``spin_us`` > 0 makes it
+        yield-spin (``time.sleep(0)``) for the last ``spin_us`` before a due time; measured
+        (bench/timebase.py) it does not help on Linux and hurts on a loaded machine, hence
+        off. ``rt_priority`` (Linux, needs CAP_SYS_NICE) puts the loop thread under
+        SCHED_FIFO at that priority: on a machine whose CPUs are busy with other work it is
+        what keeps p99 period error well under 1 ms; without the permission a warning is
+        logged and the loop runs normally.
+
+        The emulator's own lateness (issue 19, docs/harness.md "Emulator lateness"): when
+        the loop finds a due timer more than ``hold_after_us`` late (the process stalled),
+        it does not run the missed timers in a burst — devices would see the gap as lost
+        set-points, lost heartbeats, IP underflow of their own making. It holds bench time
+        instead: the frames that arrived meanwhile are dispatched first (as they would
+        have been), then bench time resumes at the late timer. The stall is recorded in
+        ``self.lateness`` (a :class:`LatenessMeter`, with every frame's lateness per hub);
+        the controller sees a late SYNC, which is the truth.
         """
         if tick_us <= 0:
             raise ValueError("tick_us must be > 0")
+        self.lateness = LatenessMeter(hold_after_us)
         self._start_thread(self._realtime, (int(tick_us), int(spin_us), idle_wait_s, rt_priority))
 
     def _realtime(
@@ -442,34 +464,61 @@ class EmulationLoop:
         base_us = clock.now_us
         t0_ns = perf_ns()
         spin_s = spin_us / 1e6
+        meter = self.lateness
+        assert meter is not None
+        hold_after = meter.tolerance_us
+        held_us = 0  # bench time held over stalls (time dilation)
 
         def bench_now() -> int:
-            elapsed = (perf_ns() - t0_ns) // 1000
+            elapsed = (perf_ns() - t0_ns) // 1000 - held_us
             return base_us + elapsed - elapsed % tick_us
 
-        while not self._stopping:
+        def wall_bench_us() -> int:
+            return base_us + (perf_ns() - t0_ns) // 1000 - held_us
+
+        def caught_up() -> bool:
+            """Advance to now, unless a due timer is too late: then hold (a stall)."""
+            nonlocal held_us
             now = bench_now()
+            due = clock.next_due()
+            if due is not None and now - due > hold_after:
+                held_us += now - due
+                meter.stall(due, now - due)
+                if due - 1 > clock._now:
+                    clock.advance_to(due - 1)  # no timer runs: what arrived is stamped
+                return False  # just before the late one
             if now > clock._now:
                 clock.advance_to(now)
-            if items:
-                self._drain()
-                continue
-            due = clock.next_due()
-            wait_s = idle_wait_s if due is None else (due - bench_now()) / 1e6
-            if wait_s <= 0:
-                continue
-            if wait_s > spin_s:
-                try:
-                    item = inbox_get(timeout=wait_s - spin_s)
-                except queue.Empty:
+            return True
+
+        taps = [(hub, hub.add_tap(meter.tap_for(name))) for name, hub in self.hubs.items()]
+        meter.wall_bench_us = wall_bench_us
+        try:
+            while not self._stopping:
+                if not caught_up():
+                    self._drain()  # what arrived during the stall comes first
                     continue
-                now = bench_now()
-                if now > clock._now:
-                    clock.advance_to(now)  # timers due before the frame arrived run first
-                run_item(item)
-            else:
-                while not items and bench_now() < due and not self._stopping:
-                    time.sleep(0)
+                if items:
+                    self._drain()
+                    continue
+                due = clock.next_due()
+                wait_s = idle_wait_s if due is None else (due - bench_now()) / 1e6
+                if wait_s <= 0:
+                    continue
+                if wait_s > spin_s:
+                    try:
+                        item = inbox_get(timeout=wait_s - spin_s)
+                    except queue.Empty:
+                        continue
+                    caught_up()  # timers due before the frame arrived run first
+                    run_item(item)
+                else:
+                    while not items and bench_now() < due and not self._stopping:
+                        time.sleep(0)
+        finally:
+            meter.wall_bench_us = None
+            for hub, tap in taps:
+                hub.remove_tap(tap)
 
     # -- lockstep -------------------------------------------------------------------------
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from hil.canopen.lateness import LatenessSummary
 from hil.scenario import MeasurementResult, RunRecord, Scenario, load_record
 from hil.scenario.controller_outcome import OUTCOME
 from hil.scenario.measurements import format_limits
@@ -338,6 +339,9 @@ class Progress:
             if self.enabled:
                 self._write(f"{self._prefix()} {record.name}: {record.verdict} "
                             f"({wall:.1f} s)\n")
+            warning = lateness_warning(record)
+            if warning:  # also with --quiet: the run's figures are not the bench's best
+                self._write(f"{self.prog}: {record.name}: {warning}\n")
 
     # -- drawing (under the lock) -------------------------------------------------------------
 
@@ -427,6 +431,12 @@ def run_summary(record: RunRecord) -> str:
                         if timing.lockstep_timeouts else ""))
     lines += [f"  note:     {note}" for note in record.notes]
     return "\n".join(lines)
+
+
+def lateness_warning(record: RunRecord) -> str:
+    """The one-line warning of a real-time run the emulator's own stalls affected."""
+    figures = record.timing.emulator_lateness
+    return LatenessSummary.from_dict(figures).warning() if figures else ""
 
 
 def _outcome_cell(record: RunRecord, m: MeasurementResult) -> str:

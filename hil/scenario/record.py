@@ -58,7 +58,7 @@ RUN_VERDICTS: tuple[str, ...] = ("PASS", "FAIL", "ERROR", "ABORTED")
 _PACKAGES = ("numpy", "python-can", "canopen", "sra-hil")
 #: Fields that differ between equal runs (wall clock, host): dropped by comparable().
 _WALL_CLOCK_TOP = ("started", "finished", "versions")
-_WALL_CLOCK_TIMING = ("wall_s", "realtime_factor")
+_WALL_CLOCK_TIMING = ("wall_s", "realtime_factor", "emulator_lateness")
 
 
 def now_iso() -> str:
@@ -89,12 +89,15 @@ class ControllerInfo:
 
 @dataclass
 class Timing:
-    """Bench and wall time of the run; ``lockstep_timeouts``: cycles that fell back."""
+    """Bench and wall time of the run; ``lockstep_timeouts``: cycles that fell back;
+    ``emulator_lateness``: a real-time run's own lateness (hil/canopen/lateness.py
+    ``LatenessSummary.as_dict``), None in lockstep."""
 
     wall_s: float | None = None
     bench_s: float | None = None
     realtime_factor: float | None = None
     lockstep_timeouts: int = 0
+    emulator_lateness: dict[str, Any] | None = None
 
 
 @dataclass
@@ -152,7 +155,8 @@ class RunRecord:
                            "outcome": self.controller.outcome},
             "timing": {"wall_s": self.timing.wall_s, "bench_s": self.timing.bench_s,
                        "realtime_factor": self.timing.realtime_factor,
-                       "lockstep_timeouts": self.timing.lockstep_timeouts},
+                       "lockstep_timeouts": self.timing.lockstep_timeouts,
+                       "emulator_lateness": self.timing.emulator_lateness},
             "notes": list(self.notes),
             "started": self.started,
             "finished": self.finished,
@@ -185,7 +189,8 @@ class RunRecord:
                                       dict(ctl.get("outcome") or {})),
             timing=Timing(_float(tim.get("wall_s")), _float(tim.get("bench_s")),
                           _float(tim.get("realtime_factor")),
-                          int(tim.get("lockstep_timeouts", 0))),
+                          int(tim.get("lockstep_timeouts", 0)),
+                          tim.get("emulator_lateness")),
             notes=list(data.get("notes", [])),
             started=str(data.get("started", "")),
             finished=data.get("finished"),
