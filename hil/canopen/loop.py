@@ -215,6 +215,7 @@ class EmulationLoop:
         self.lockstep_timeouts = 0
         #: The emulator's own lateness in the last real-time run (None before one).
         self.lateness: LatenessMeter | None = None
+        self._held_us = 0  # real time: wall µs bench time was held (start_realtime)
         self._state_lock = threading.RLock()
         self._owner: int | None = None  # thread ident of whoever acts as the loop right now
         self._thread: threading.Thread | None = None
@@ -467,22 +468,21 @@ class EmulationLoop:
         meter = self.lateness
         assert meter is not None
         hold_after = meter.tolerance_us
-        held_us = 0  # bench time held over stalls (time dilation)
+        self._held_us = 0  # wall time bench time was held: stalls (dilation) and hold()
 
         def bench_now() -> int:
-            elapsed = (perf_ns() - t0_ns) // 1000 - held_us
+            elapsed = (perf_ns() - t0_ns) // 1000 - self._held_us
             return base_us + elapsed - elapsed % tick_us
 
         def wall_bench_us() -> int:
-            return base_us + (perf_ns() - t0_ns) // 1000 - held_us
+            return base_us + (perf_ns() - t0_ns) // 1000 - self._held_us
 
         def caught_up() -> bool:
             """Advance to now, unless a due timer is too late: then hold (a stall)."""
-            nonlocal held_us
             now = bench_now()
             due = clock.next_due()
             if due is not None and now - due > hold_after:
-                held_us += now - due
+                self._held_us += now - due
                 meter.stall(due, now - due)
                 if due - 1 > clock._now:
                     clock.advance_to(due - 1)  # no timer runs: what arrived is stamped
@@ -700,13 +700,18 @@ class EmulationLoop:
         if self._owner != threading.get_ident():
             raise RuntimeError("hold() is for the loop thread; use call() from elsewhere")
         get = self.inbox.get
-        deadline = time.perf_counter() + seconds
-        while (remaining := deadline - time.perf_counter()) > 0 and not self._stopping:
-            try:
-                item = get(timeout=remaining)
-            except queue.Empty:
-                return
-            self._run_item(item)
+        start = time.perf_counter()
+        deadline = start + seconds
+        try:
+            while (remaining := deadline - time.perf_counter()) > 0 and not self._stopping:
+                try:
+                    item = get(timeout=remaining)
+                except queue.Empty:
+                    return
+                self._run_item(item)
+        finally:
+            # Real time: bench time resumes where it stood (a hold is no emulator stall).
+            self._held_us += round((time.perf_counter() - start) * 1e6)
 
     def _await_quiet(self, quiet_s: float) -> None:
         """Dispatch items until none arrives for ``quiet_s`` (or stop())."""
