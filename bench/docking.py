@@ -21,6 +21,12 @@
    row (issue #3). Baseline: the same tap on the idle arm in real time, no controller, for
    as many cycles.
 
+4. The emulator's own lateness in real time (issue 19): the run of 3 again beside
+   ``scripts/cpu_hog.py --procs 2`` (two busy processes). Reported from the run's record
+   (``timing.emulator_lateness``): the stalls beyond the loop's tolerance (held, policy
+   hold-and-resume: no device sees them) and the lateness of every frame the emulator sent,
+   p50/p99/max per bus. Baseline: the same figures of the quiet run of 3. Informative.
+
 ``python -m bench docking [--quick] [--skip-accept] [--out DIR]``. ``--quick``: the Fig. 8
 run cut to 20 s (its measurements dropped), ``hil accept -k fault_`` only, 20 s of real
 time. ``--out DIR`` keeps the run directories (default: a temporary directory, removed).
@@ -52,6 +58,7 @@ from hil.assembly import build_emulated_arm
 from hil.bench.runner import Bench, BenchResult
 from hil.bench.session import build_settings, run_scenario
 from hil.canopen.hub import Direction
+from hil.canopen.lateness import LatenessSummary
 from hil.scenario import RunRecord, Scenario, load_scenario
 from hil.topology import Topology
 
@@ -67,6 +74,8 @@ QUICK_ACCEPT_PATTERN = "fault_"
 SYNC_COB_ID = 0x080
 NMT_COB_ID = 0x000
 NMT_RESETS = (0x81, 0x82)  # reset node, reset communication
+HOG_SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "cpu_hog.py"
+HOG_PROCS = 2  # the issue's load: two busy processes on the bench's machine
 BASELINE_SLACK_S = 15.0  # s of wall clock beyond N periods for the idle real-time baseline
 
 Say = Callable[[str], None]
@@ -247,6 +256,25 @@ def realtime_row(control: SyncFigures | None, whole: SyncFigures,
     ok = control is not None and control.period.p99 <= TARGET_SYNC_P99_MS
     return Row(f"real-time SYNC at {period_us / 1e3:g} ms, arm + controller: |period error|",
                figure, base, f"p99 ≤ {TARGET_SYNC_P99_MS:g} ms (as bench core, issue #3)", ok)
+
+
+def lateness_text(summary: LatenessSummary | None) -> str:
+    """One run's emulator lateness: its stalls, then its frames' lateness per bus."""
+    if summary is None:
+        return "not measured"
+    buses = "; ".join(f"{name} p50 {b['p50_ms']:.1f} p99 {b['p99_ms']:.1f} max "
+                      f"{b['max_ms']:.1f} ms" for name, b in sorted(summary.buses.items()))
+    return (f"{summary.stalls} stall(s) > {summary.tolerance_ms:g} ms held (longest "
+            f"{summary.stall_max_ms:.0f} ms, total {summary.stall_total_ms:.0f} ms); frames: "
+            f"{buses}")
+
+
+def lateness_row(hog: BenchResult, quiet: BenchResult | None, procs: int) -> Row:
+    """Benchmark 4's row: the real-time run beside the hog, the quiet run as baseline."""
+    return Row(f"real-time emulator lateness beside a {procs}-process CPU hog",
+               lateness_text(hog.emulator_lateness),
+               "quiet run of 3: " + lateness_text(quiet.emulator_lateness if quiet else None),
+               "informative (stalls held: policy hold-and-resume)", None)
 
 
 def format_table(rows: Sequence[Row]) -> str:
@@ -436,6 +464,17 @@ def _measure(args: argparse.Namespace, root: Path) -> int:
     idle = idle_realtime(rt_topology, max(2, n))
     idle_figures = SyncFigures.of(idle, period_us) if len(idle) >= 2 else None
     rows.append(realtime_row(control, ours, idle_figures, period_us))
+
+    _say(f"4. the same real-time run beside a {HOG_PROCS}-process CPU hog ...")
+    hog = subprocess.Popen([sys.executable, str(HOG_SCRIPT), "--procs", str(HOG_PROCS),
+                            "--seconds", str(int(rt_s * 4 + 60))])
+    try:
+        _trace, hog_result, _topology = realtime_with_controller(
+            shortened(base_scenario, rt_s), root / "fig8_realtime_hog")
+    finally:
+        hog.terminate()
+        hog.wait(10)
+    rows.append(lateness_row(hog_result, result, HOG_PROCS))
 
     print(f"docking benchmark{' (quick)' if args.quick else ''}: {os.cpu_count()} CPUs, "
           f"load average {load}; python {sys.version.split()[0]}")
