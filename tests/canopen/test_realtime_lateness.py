@@ -9,6 +9,7 @@ their period in wall time.
 
 from __future__ import annotations
 
+import io
 import itertools
 import math
 import time
@@ -20,6 +21,8 @@ from hypothesis import strategies as st
 from hil.canopen.busconfig import unique_virtual_channel
 from hil.canopen.lateness import BUCKET_US, LatenessMeter, LatenessSummary, _Histogram
 from hil.canopen.loop import HOLD_AFTER_US, EmulationLoop
+from hil.commands.scenario_output import Progress, lateness_warning
+from hil.scenario.record import RunRecord, Timing
 
 PERIOD_US = 50_000
 STALL_S = 0.3  # six periods: the old loop fired six SYNCs back to back after it
@@ -83,3 +86,25 @@ def test_histogram_quantiles_bound_the_true_ones(values: list[int]) -> None:
     for q in (0.5, 0.99):
         true = ordered[max(1, math.ceil(q * len(ordered))) - 1]
         assert true <= hist.quantile_us(q) <= true + BUCKET_US
+
+
+def test_an_affected_run_prints_one_warning_line_naming_the_policy() -> None:
+    meter = LatenessMeter(HOLD_AFTER_US)
+    meter.stall(1_000_000, 480_000)
+    figures = meter.summary().as_dict()
+    record = RunRecord(scenario={"name": "fig8"}, verdict="PASS",
+                       timing=Timing(bench_s=8.0, emulator_lateness=figures))
+    back = RunRecord.from_dict(record.to_dict())
+    assert back.timing.emulator_lateness == figures
+    line = lateness_warning(back)
+    assert "1 time(s)" in line and "longest 480.0 ms" in line and "hold-and-resume" in line
+    quiet = RunRecord(scenario={"name": "fig8"}, verdict="PASS",
+                      timing=Timing(emulator_lateness=LatenessMeter(HOLD_AFTER_US)
+                                    .summary().as_dict()))
+    assert lateness_warning(quiet) == ""
+    stream = io.StringIO()
+    progress = Progress("hil run", stream, enabled=False)  # -q: the warning still shows
+    progress.start(0, 1, "fig8")
+    progress.finish(back)
+    progress.finish(quiet)
+    assert stream.getvalue().count("\n") == 1 and "hold-and-resume" in stream.getvalue()
