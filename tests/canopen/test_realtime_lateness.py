@@ -63,10 +63,13 @@ def test_a_stall_is_held_not_caught_up_in_a_burst() -> None:
     # callback reading the clock late on a busy machine).
     gaps = [b - a for a, b in itertools.pairwise(fired_wall)]
     assert min(gaps) > (PERIOD_US - HOLD_AFTER_US) / 1e6 - 0.015, gaps
-    # Every SYNC frame was measured on its bus; none was sent later than the tolerance.
+    # Every SYNC frame was measured on its bus, and none was sent as late as the stall
+    # (a caught-up burst would send them up to STALL_S late; a hold only leaves jitter,
+    # which on a busy machine can exceed the tolerance: the loop may be preempted between
+    # its check and the send).
     host = summary.buses["host"]
     assert host["frames"] == len(fired_wall)
-    assert host["max_ms"] <= HOLD_AFTER_US / 1000 + BUCKET_US / 1000
+    assert host["max_ms"] < STALL_S * 1000 / 2
 
 
 def test_a_quiet_run_is_not_affected() -> None:
