@@ -56,8 +56,11 @@ def test_a_stall_is_held_not_caught_up_in_a_burst() -> None:
     # The stall is recorded, at least as long as the loop slept beyond the next SYNC.
     assert summary.stalls >= 1 and summary.stall_max_ms >= (STALL_S * 1e6 - PERIOD_US) / 1e3
     assert summary.affected and "hold-and-resume" in summary.warning()
-    # Bench time was held: it lags the wall clock by about the stall.
-    assert wall_s - bench_s >= STALL_S - PERIOD_US / 1e6
+    # Bench time was held: it lags the wall clock by about the stall. The held time is the
+    # lateness of the first timer due after the stall began (the stall less the wait for
+    # that timer, at most a period), less up to the tolerance the loop allows before it
+    # holds; the lag cannot be shorter than that (a busy machine only makes it longer).
+    assert wall_s - bench_s >= STALL_S - (PERIOD_US + HOLD_AFTER_US) / 1e6
     # No burst: two SYNCs are never closer in wall time than a period less the tolerance
     # (a held timer fires once, the next one a period later; 15 ms of margin for the
     # callback reading the clock late on a busy machine).
