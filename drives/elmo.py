@@ -122,6 +122,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Final
 
+from hil.canopen.eds import load_od
 from hil.canopen.emcy import ErrorRegister
 from hil.canopen.nmt import NmtState, ResetKind
 from hil.canopen.node import EmulatedNode
@@ -302,9 +303,7 @@ def default_joint_inertia(eds: Path = EDS_PATH) -> float:
     """The joint-side inertia (kg·m²) of an axis built from `eds`'s defaults with no
     ``servo_params``, as every bench drive is: what the scenario loader's coupling check
     needs before a bench exists (a live drive reports it in ``joint_dynamics``)."""
-    import canopen
-
-    od = canopen.import_od(str(eds))
+    od = load_od(eds)
     values = {}
     for index, sub in _SERVO_KEYS:
         if index in od:

@@ -80,10 +80,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import can
-import canopen
 from canopen.objectdictionary import ObjectDictionary
 
 from hil.canopen.busconfig import BusConfig, open_bus, unique_virtual_channel
+from hil.canopen.eds import load_od
 from hil.canopen.emcy import ErrorRegister
 from hil.canopen.nmt import NmtState, ResetKind
 from hil.canopen.node import EMCY_HEARTBEAT, EmulatedNode
@@ -245,7 +245,7 @@ class Maestro(EmulatedNode):
         queue_depth: int | None = None,
         sdo_timeout_s: float = 0.5,
     ) -> None:
-        od = eds if isinstance(eds, ObjectDictionary) else canopen.import_od(str(eds), node_id)
+        od = eds if isinstance(eds, ObjectDictionary) else load_od(eds, node_id)
         if sync_producer is not None:
             od[0x1005].default = 0x80 | (1 << 30 if sync_producer else 0)
         if sync_period_us is not None:

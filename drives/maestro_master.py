@@ -78,6 +78,7 @@ import can
 import canopen
 from canopen.objectdictionary import ObjectDictionary
 
+from hil.canopen.eds import load_od
 from hil.canopen.heartbeat import HEARTBEAT_BASE, HeartbeatConsumer, HeartbeatProducer
 
 from .maestro_sdo_watch import SdoWatch, wait_in_bench_time
@@ -241,7 +242,7 @@ class _ConfigError(Exception):
 def _drive_od(eds: str, node_id: int) -> ObjectDictionary:
     """Parsed drive EDS per node id (parsing is the slow part of a boot; the dictionary is
     only read by canopen's RemoteNode)."""
-    return canopen.import_od(eds, node_id)
+    return load_od(eds, node_id)
 
 
 def bus_factory_for(bus: can.BusABC) -> Callable[[], can.BusABC]:

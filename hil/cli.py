@@ -7,11 +7,11 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from hil.exit_codes import EXIT_USAGE
+
 # Subcommand modules; each exposes register(subparsers) that adds a parser with func set.
 COMMAND_MODULES: tuple[str, ...] = ("bench", "bridge", "device", "monitor", "run", "accept",
                                      "report")
-
-EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:

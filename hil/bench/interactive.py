@@ -36,6 +36,7 @@ from hil.canopen.faults import EMCY, HB, RPDO, SDO, TPDO, FaultRule, frame_kind
 from hil.canopen.hub import Direction, FrameHub
 from hil.commands.monitor import LiveView
 from hil.commands.terminal import handle_sigterm, is_tty
+from hil.exit_codes import EXIT_BUS
 from hil.live.commands import CommandError, NodeRef, apply_command, parse_command
 
 __all__ = ["BenchFaults", "BenchSession", "SessionReport"]
@@ -48,7 +49,6 @@ _EOF = None  # the reader's sentinel: end of input
 _WAKE_S = 0.1  # longest wait of the session loop: Ctrl-C and stop stay responsive
 _READY_POLL_S = 0.05
 _CALL_TIMEOUT_S = 5.0
-EXIT_BUS = 5  # the host bus could not be opened or was lost (docs/cli.md "Exit codes")
 _RECENT = 5  # command results kept on the screen
 
 

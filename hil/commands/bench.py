@@ -46,16 +46,13 @@ from hil.canopen.busconfig import (
 )
 from hil.commands.monitor import UsageError as MonitorUsageError
 from hil.commands.monitor import load_topology_arg
+from hil.exit_codes import EXIT_BUS, EXIT_OK, EXIT_USAGE
 from hil.plant.reference import DATA_DIR as PLANT_DIR
 from hil.scenario.spec import Scenario, ScenarioError, load_scenario
 from hil.topology import TopologyError
 
 __all__ = ["DEFAULT_SCENARIO", "register", "run"]
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_BUS = 5  # the host bus could not be opened, or was lost (docs/cli.md "Exit codes")
 
 PROG = "hil bench"
 DEFAULT_SCENARIO = "fig8_paper"

@@ -14,10 +14,7 @@ from types import FrameType
 from typing import Any
 
 from hil.canopen.bridge import DEFAULT_HOST, LoopbackBridge
-
-EXIT_OK = 0
-EXIT_USAGE = 2
-EXIT_BIND_FAILED = 5  # the bus cannot be served: docs/cli.md "Exit codes" (the bus class)
+from hil.exit_codes import EXIT_BUS, EXIT_OK, EXIT_USAGE
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -56,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"hil bridge: error: cannot listen on {args.host}:{args.port}: {exc}",
               file=sys.stderr)
-        return EXIT_BIND_FAILED
+        return EXIT_BUS
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -42,11 +42,7 @@ from hil.canopen.node import EmulatedNode
 from hil.canopen.od import set_start_value
 from hil.commands.terminal import handle_sigterm
 from hil.devices import DEVICE_KINDS, UnknownDeviceKindError, device_kind
-
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_BUS = 5  # the bus could not be opened, or was lost (docs/cli.md "Exit codes")
+from hil.exit_codes import EXIT_BUS, EXIT_FAILED, EXIT_OK, EXIT_USAGE
 
 PROG = "hil device"
 #: CiA 301 objects every EDS must have (device type, error register, identity).

@@ -38,15 +38,13 @@ from hil.canopen.busconfig import (
     open_bus,
 )
 from hil.commands.terminal import handle_sigterm, is_tty
+from hil.exit_codes import EXIT_BUS, EXIT_OK, EXIT_USAGE
 from hil.live.render import render
 from hil.live.state import DEFAULT_BITRATE, LiveBusState
 from hil.topology import DEFAULT_TOPOLOGY, Topology, TopologyError, load_topology
 
 __all__ = ["LiveView", "load_topology_arg", "register", "run", "watch"]
 
-EXIT_OK = 0
-EXIT_USAGE = 2
-EXIT_BUS = 5  # the bus could not be opened, or was lost (docs/cli.md "Exit codes")
 
 PROG = "hil monitor"
 CLEAR_SCREEN = "\x1b[H\x1b[2J"  # cursor home, erase display

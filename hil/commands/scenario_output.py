@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from hil import exit_codes
 from hil.canopen.lateness import LatenessSummary
 from hil.scenario import MeasurementResult, RunRecord, Scenario, load_record
 from hil.scenario.controller_outcome import OUTCOME
@@ -34,8 +35,8 @@ from hil.scenario.record import RECORD_FILE
 
 EXIT_PASS = 0
 EXIT_FAIL = 1
-EXIT_USAGE = 2
-EXIT_ERROR = 3
+EXIT_USAGE = exit_codes.EXIT_USAGE  # shared by every command (hil/exit_codes.py)
+EXIT_ERROR = 3  # 0, 1, 3, 4: the verdict codes of hil run / hil accept
 EXIT_ABORTED = 4
 EXIT_INTERRUPTED = 130  # the shell's code for "ended by SIGINT"
 

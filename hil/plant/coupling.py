@@ -76,7 +76,6 @@ class FreeJoint(Protocol):
 
     def joint_dynamics(self) -> tuple[bool, float, float, float, int | None]:
         """The `JointDynamics` fields, in order (a device package need not import this)."""
-        ...
 
     def carry_joint(self, angle: float, velocity: float) -> None: ...
 

@@ -83,9 +83,7 @@ class DockingWorld:
                 and (env.captured or env.adapter_airborne)):
             sample = self._coupled_step(now_us, free)
         else:
-            state = self.arm.update()
-            sample = env.step(now_us, state.tool_pose)
-            self.arm.apply_wrench(sample.force_base, sample.moment_base, sample.contact_point)
+            sample = self._plain_step(now_us)
         if self.sensor is not None:
             self.sensor.set_true_wrench(*sample.wrench_sensor)
         if carriers:
@@ -93,6 +91,14 @@ class DockingWorld:
             self._prev_q = self.arm.state.q.tolist()
             self._prev_v = [d.joint_velocity for d in carriers]
             self._prev_free = free
+        return sample
+
+    def _plain_step(self, now_us: int) -> DockingSample:
+        """One evaluation: the environment at the joints' pose, its wrench back as the
+        load held until the next step."""
+        state = self.arm.update()
+        sample = self.environment.step(now_us, state.tool_pose)
+        self.arm.apply_wrench(sample.force_base, sample.moment_base, sample.contact_point)
         return sample
 
     def _coupled_step(self, now_us: int, free_now: tuple[bool, ...]) -> DockingSample:
@@ -106,13 +112,10 @@ class DockingWorld:
         # free now and at the interval's start: carried; a joint that changed is its drive's
         moving = [i for i, (a, b) in enumerate(zip(free_now, self._prev_free, strict=False))
                   if a and b]
+        if not moving:
+            return self._plain_step(now_us)
         q_end = np.array([d.joint_angle for d in carriers])
         q0 = np.array(self._prev_q)
-        if not moving:
-            state = arm.update()
-            sample = env.step(now_us, state.tool_pose)
-            arm.apply_wrench(sample.force_base, sample.moment_base, sample.contact_point)
-            return sample
         dyn = [JointDynamics(*carriers[i].joint_dynamics()) for i in moving]
         frames = arm.chain.frames_array(q0)
         point = env.last.contact_point if env.last is not None else frames[-1, :3, 3]
@@ -124,7 +127,7 @@ class DockingWorld:
         tau = [float(tau_all[i]) for i in moving]
         v = [self._prev_v[i] for i in moving]
         q = q0.copy()
-        held = [i for i in range(len(carriers)) if i not in set(moving)]
+        held = sorted(set(range(len(carriers))) - set(moving))
         done = 0
         sample = env.last
         for k in range(1, count + 1):

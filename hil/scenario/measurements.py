@@ -58,6 +58,7 @@ __all__ = [
     "evaluate",
     "evaluate_all",
     "format_limits",
+    "limit_violation",
     "outcome",
     "results_by_name",
     "within_limits",
@@ -364,6 +365,15 @@ def within_limits(value: float, low: float | None, high: float | None) -> bool:
     return (low is None or value >= low) and (high is None or value <= high)
 
 
+def limit_violation(value: float, low: float | None, high: float | None,
+                    unit: str = "") -> str | None:
+    """``"410 N above high 352"`` when ``value`` is outside its limits, else None."""
+    if within_limits(value, low, high):
+        return None
+    side = f"below low {low:g}" if low is not None and value < low else f"above high {high:g}"
+    return f"{value:.6g}{f' {unit}' if unit else ''} {side}"
+
+
 def outcome(results: Iterable[MeasurementResult]) -> Verdict:
     """Any FAIL → FAIL, else any ERROR or CUT → ERROR, else PASS (also for no results)."""
     verdicts = {r.verdict for r in results}
@@ -395,12 +405,9 @@ def evaluate(spec: MeasurementSpec, series: Series,
                                  note, window)
 
     def judged(value: float, note: str, window: tuple[float, float]) -> MeasurementResult:
-        if within_limits(value, spec.low, spec.high):
+        fail = limit_violation(value, spec.low, spec.high, spec.unit)
+        if fail is None:
             return result(value, "PASS", note, window)
-        side = (f"below low {spec.low:g}" if spec.low is not None and value < spec.low
-                else f"above high {spec.high:g}")
-        unit = f" {spec.unit}" if spec.unit else ""
-        fail = f"{value:.6g}{unit} {side}"
         return result(value, "FAIL", f"{fail}; {note}" if note else fail, window)
 
     if spec.kind == "time_between":

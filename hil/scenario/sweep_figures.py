@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 from . import _check as c
 from ._check import FieldError
-from .measurements import MeasurementResult, outcome, within_limits
+from .measurements import MeasurementResult, limit_violation, outcome
 from .record import RunRecord, now_iso
 
 __all__ = ["SWEEP_SUFFIX", "CrossingSpec", "find_crossing", "sweep_record"]
@@ -117,11 +117,9 @@ def find_crossing(spec: CrossingSpec, values: Sequence[float],
             x = x0 + (spec.level - y0) * (x1 - x0) / (y1 - y0)
             note = (f"{spec.measurement} crosses {spec.level:g} between {x0:g} ({y0:.4g}) "
                     f"and {x1:g} ({y1:.4g}){left_out}")
-            if within_limits(x, spec.low, spec.high):
-                return result(x, "PASS", note)
-            side = (f"below low {spec.low:g}" if spec.low is not None and x < spec.low
-                    else f"above high {spec.high:g}")
-            return result(x, "FAIL", f"{x:.6g} {spec.unit} {side}; {note}".replace("  ", " "))
+            fail = limit_violation(x, spec.low, spec.high, spec.unit)
+            return result(x, "PASS", note) if fail is None else result(x, "FAIL",
+                                                                       f"{fail}; {note}")
     shown = ", ".join(f"{x:g}: {y:.4g}" for x, y in points) or "none"
     return result(None, "ERROR", f"{spec.measurement} never crosses {spec.level:g} over the "
                                  f"sweep ({shown}){left_out}")
